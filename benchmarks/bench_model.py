@@ -1,0 +1,242 @@
+"""Benchmark EffGraspNet against GR-ConvNet and GG-CNN2 on the CPU: size, MACs, latency, training speed.
+
+Run: ``.venv/bin/python benchmarks/bench_model.py [--threads 2] [--runs 20] [--profile]``
+
+Prints one Markdown table with, per network and input (1×4×300² RGB-D and 1×1×300² depth):
+parameters, GMACs (``torch.utils.flop_counter.FlopCounterMode``; MACs = FLOPs / 2), eager latency in
+NCHW and channels_last and ONNX Runtime latency (median and inter-quartile range over ``--runs`` runs
+after warm-up, in ms), achieved GFLOP/s (2·MACs / median latency of the fastest backend) and that as a
+fraction of a float32 2048×2048 matmul timed in the same interleaved rounds, and training images/s (batch 8, one
+Adam step on a Smooth L1 loss, 300², 4 input channels). Then it states whether the issue's goals hold:
+EffGraspNet ≥ 60 % of the matmul GFLOP/s, and EffGraspNet no slower than GR-ConvNet at the same input.
+``--profile`` adds a torch.profiler table of EffGraspNet's most expensive operators.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+from torch.utils.flop_counter import FlopCounterMode
+
+from effgrasp.models.baselines import GGCNN2, GRConvNet
+from effgrasp.models.effgrasp import EffGraspNet, count_parameters, effgrasp_lite
+
+MAP_KEYS = ("q", "cos", "sin", "width")
+
+
+def time_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> tuple[float, float]:
+    """Median and inter-quartile range (ms) of ``runs`` calls of ``fn`` after ``warmup`` calls."""
+    return interleaved_ms({"fn": fn}, runs, warmup)["fn"]
+
+
+def interleaved_ms(
+    fns: dict[str, Callable[[], object]], runs: int, warmup: int = 3
+) -> dict[str, tuple[float, float]]:
+    """Median and IQR (ms) per callable, timed in ``runs`` rounds that call each callable once.
+
+    Interleaving makes the comparison fair when other processes share the cores: every candidate (and
+    the matmul reference) sees the same background load.
+    """
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(runs):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            samples[name].append((time.perf_counter() - start) * 1e3)
+    result = {}
+    for name, values in samples.items():
+        q1, _, q3 = statistics.quantiles(values, n=4)
+        result[name] = (statistics.median(values), q3 - q1)
+    return result
+
+
+def matmul_fn(n: int) -> Callable[[], torch.Tensor]:
+    """A float32 n×n @ n×n product (2 n³ FLOPs)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    return lambda: a @ b
+
+
+def count_gmacs(model: nn.Module, x: torch.Tensor) -> float:
+    """Multiply-accumulates of one forward pass, in units of 10⁹ (FlopCounterMode FLOPs / 2)."""
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        model(x)
+    return counter.get_total_flops() / 2e9
+
+
+def eager_fn(model: nn.Module, x: torch.Tensor, channels_last: bool) -> Callable[[], object]:
+    """Inference-mode forward of ``model`` (its own copy in the requested memory format)."""
+    import copy
+
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    model = copy.deepcopy(model).to(memory_format=fmt).eval()
+    x = x.contiguous(memory_format=fmt)
+
+    def run() -> object:
+        with torch.inference_mode():
+            return model(x)
+
+    return run
+
+
+def onnx_fn(model: nn.Module, x: torch.Tensor, threads: int) -> tuple[Callable[[], object], float]:
+    """ONNX Runtime (CPU, all graph optimisations) forward, and its max |ort - eager| on ``x``."""
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.onnx"
+        torch.onnx.export(
+            model, (x,), str(path), input_names=["image"], output_names=list(MAP_KEYS), dynamo=False
+        )
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    feed = {"image": x.numpy()}
+    ort_out = session.run(None, feed)
+    with torch.inference_mode():
+        eager_out = model(x)
+    error = max(float(np.abs(o - eager_out[k].numpy()).max()) for o, k in zip(ort_out, MAP_KEYS, strict=True))
+    return (lambda: session.run(None, feed)), error
+
+
+def train_images_per_second(model: nn.Module, in_channels: int, batch: int, size: int, steps: int) -> float:
+    """Images/s of full training steps (forward, Smooth L1 on the four maps, backward, Adam step)."""
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.randn(batch, in_channels, size, size)
+    targets = {k: torch.rand(batch, 1, size, size) for k in MAP_KEYS}
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        out = model(x)
+        loss = sum(F.smooth_l1_loss(out[k], targets[k]) for k in MAP_KEYS)
+        loss.backward()
+        optimizer.step()
+
+    median, _ = time_ms(step, steps, warmup=1)
+    model.eval()
+    return batch / (median * 1e-3)
+
+
+def profile_effgrasp(size: int) -> None:
+    from torch.profiler import ProfilerActivity, profile
+
+    model = EffGraspNet(in_channels=4).eval()
+    x = torch.randn(1, 4, size, size)
+    with torch.inference_mode():
+        model(x)
+        with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+            for _ in range(3):
+                model(x)
+    print(f"\n### torch.profiler: EffGraspNet 1×4×{size}², NCHW eager, 3 runs\n")
+    print(prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=15))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--runs", type=int, default=20, help="timed runs per latency figure (>= 20)")
+    parser.add_argument("--size", type=int, default=300)
+    parser.add_argument("--train-batch", type=int, default=8)
+    parser.add_argument("--train-steps", type=int, default=3)
+    parser.add_argument("--no-onnx", action="store_true")
+    parser.add_argument("--profile", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    factories: dict[str, Callable[[int], nn.Module]] = {
+        "EffGraspNet": lambda c: EffGraspNet(in_channels=c),
+        "GR-ConvNet": lambda c: GRConvNet(in_channels=c),
+        "GG-CNN2": lambda c: GGCNN2(in_channels=c),
+        "EffGraspNet-lite (0.25)": lambda c: effgrasp_lite(in_channels=c),
+    }
+    print(f"torch {torch.__version__}, {args.threads} threads, input {args.size}²\n", flush=True)
+    matmul = matmul_fn(2048)
+    matmul_gflop = 2 * 2048**3 / 1e9
+
+    rows, best_ms, references = [], {}, {}
+    for in_channels in (4, 1):
+        x = torch.randn(1, in_channels, args.size, args.size)
+        models = {name: make(in_channels).eval() for name, make in factories.items()}
+        fns: dict[str, Callable[[], object]] = {"matmul": matmul}
+        ort_error = {}
+        for name, model in models.items():
+            fns[f"{name}/nchw"] = eager_fn(model, x, channels_last=False)
+            fns[f"{name}/nhwc"] = eager_fn(model, x, channels_last=True)
+            if not args.no_onnx:
+                fns[f"{name}/ort"], ort_error[name] = onnx_fn(model, x, args.threads)
+        times = interleaved_ms(fns, args.runs)
+        reference = matmul_gflop / (times["matmul"][0] * 1e-3)
+        references[in_channels] = reference
+        nan = (float("nan"), float("nan"))
+        for name, model in models.items():
+            gmacs = count_gmacs(model, x)
+            nchw, nhwc = times[f"{name}/nchw"], times[f"{name}/nhwc"]
+            ort_ms = times.get(f"{name}/ort", nan)
+            fastest = min(v for v in (nchw[0], nhwc[0], ort_ms[0]) if v == v)
+            best_ms[(name, in_channels)] = {
+                "nchw": nchw[0],
+                "nhwc": nhwc[0],
+                "ort": ort_ms[0],
+                "best": fastest,
+            }
+            gflops = 2 * gmacs / (fastest * 1e-3)
+            train = "–"
+            if in_channels == 4:
+                ips = train_images_per_second(
+                    factories[name](4), 4, args.train_batch, args.size, args.train_steps
+                )
+                train = f"{ips:.1f}"
+            rows.append(
+                f"| {name} | 1×{in_channels}×{args.size}² | {count_parameters(model) / 1e6:.3f} M | {gmacs:.2f} "
+                f"| {nchw[0]:.1f} ± {nchw[1]:.1f} | {nhwc[0]:.1f} ± {nhwc[1]:.1f} "
+                f"| {ort_ms[0]:.1f} ± {ort_ms[1]:.1f} | {ort_error.get(name, float('nan')):.1e} "
+                f"| {gflops:.1f} | {gflops / reference:.0%} | {train} |"
+            )
+        print(
+            f"{in_channels}-channel input done; matmul {reference:.1f} GFLOP/s in the same rounds", flush=True
+        )
+
+    print(
+        "\n| network | input | params | GMACs | eager NCHW ms (median ± IQR) | eager channels_last ms "
+        "| ONNX Runtime ms | ORT max abs err | GFLOP/s (fastest) | of matmul | train img/s (b=8) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+
+    print("\n### Goals")
+    for in_channels in (4, 1):
+        eff, gr = best_ms[("EffGraspNet", in_channels)], best_ms[("GR-ConvNet", in_channels)]
+        x = torch.randn(1, in_channels, args.size, args.size)
+        reference = references[in_channels]
+        gflops = 2 * count_gmacs(EffGraspNet(in_channels=in_channels).eval(), x) / (eff["best"] * 1e-3)
+        print(
+            f"- 1×{in_channels}×{args.size}²: EffGraspNet {gflops:.1f} GFLOP/s = {gflops / reference:.0%} of "
+            f"matmul (goal ≥ 60 %: {'met' if gflops >= 0.6 * reference else 'NOT met'}); fastest backend "
+            f"{eff['best']:.1f} ms vs GR-ConvNet {gr['best']:.1f} ms, same-backend ratios "
+            + ", ".join(f"{b} {eff[b] / gr[b]:.2f}×" for b in ("nchw", "nhwc", "ort") if eff[b] == eff[b])
+            + f" (goal ≤ 1: {'met' if eff['best'] <= gr['best'] else 'NOT met'})"
+        )
+    if args.profile:
+        profile_effgrasp(args.size)
+
+
+if __name__ == "__main__":
+    main()

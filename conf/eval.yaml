@@ -1,0 +1,19 @@
+# effgrasp-eval: evaluate a checkpoint on one split and write metrics.json.
+#   effgrasp-eval ckpt_path=FILE data=cornell data.root=PATH split=test|val|all
+defaults:
+  - data: cornell
+  - trainer: cpu
+  - logger: csv
+  - paths: default
+  - hydra: default
+  - _self_
+
+task_name: eval
+seed: 0
+ckpt_path: ???
+# test | val: the parts of the run that made the checkpoint (its split settings are read from
+# the checkpoint); all: every sample under data.root (a dataset the model never saw).
+split: test
+# Simulated grasp trials of the top-1 grasps (synthetic scenes with scene.json only).
+sgt: false
+logger: null

@@ -1,0 +1,11 @@
+_target_: lightning.pytorch.Trainer
+accelerator: cpu
+devices: 1
+max_epochs: 50
+precision: 32
+deterministic: true
+log_every_n_steps: 10
+check_val_every_n_epoch: 1
+default_root_dir: ${paths.output_dir}
+enable_progress_bar: true
+enable_model_summary: true

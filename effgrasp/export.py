@@ -1,0 +1,91 @@
+"""``effgrasp-export``: write a checkpoint's network as ONNX with a dynamic batch axis.
+
+    effgrasp-export ckpt_path=FILE out=FILE.onnx
+
+The exported graph is run with ONNX Runtime on random input and compared with the eager network;
+success is reported only when the largest absolute difference is at most ``atol`` (1e-4).
+Inputs: ``image`` (B, C, S, S) float32; outputs ``q``, ``cos``, ``sin``, ``width``, each (B, 1, S, S).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch import nn
+
+from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels
+
+log = logging.getLogger("effgrasp.export")
+
+OUTPUT_NAMES = ("q", "cos", "sin", "width")
+
+
+class ExportError(RuntimeError):
+    """The exported graph does not reproduce the eager network."""
+
+
+class TupleOutputs(nn.Module):
+    """Wrap a grasp net so that it returns the four maps as a tuple in `OUTPUT_NAMES` order."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        maps = self.net(image)
+        return tuple(maps[name] for name in OUTPUT_NAMES)
+
+
+def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: int = 17) -> None:
+    """Trace ``net`` at (1, C, size, size) and write ONNX with a dynamic batch axis to ``out``."""
+    wrapped = TupleOutputs(net).eval()
+    example = torch.zeros(1, in_channels, size, size)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dynamic = {"image": {0: "batch"}, **{name: {0: "batch"} for name in OUTPUT_NAMES}}
+    torch.onnx.export(wrapped, (example,), str(out), input_names=["image"], output_names=list(OUTPUT_NAMES),
+                      dynamic_axes=dynamic, opset_version=opset, dynamo=False)
+
+
+def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: int = 2,
+               seed: int = 0) -> float:
+    """Largest |ONNX Runtime − eager| over the four maps for a random (batch, C, size, size) input."""
+    import onnxruntime as ort
+
+    generator = torch.Generator().manual_seed(seed)
+    image = torch.randn(batch, in_channels, size, size, generator=generator)
+    with torch.no_grad():
+        eager = TupleOutputs(net).eval()(image)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    outputs = session.run(list(OUTPUT_NAMES), {"image": image.numpy()})
+    return max(float(np.abs(o - e.numpy()).max()) for o, e in zip(outputs, eager, strict=True))
+
+
+def export(cfg: DictConfig) -> dict:
+    """Export ``cfg.ckpt_path`` to ``cfg.out`` and check it; returns ``{"out", "max_abs_diff"}``."""
+    net, info = load_checkpoint(cfg.ckpt_path)
+    data = info.get("data", {})
+    in_channels = modality_channels(data.get("modality", "rgbd"))
+    size = int(data.get("output_size", 300))
+    out = Path(cfg.out)
+    export_onnx(net, out, in_channels, size, opset=int(cfg.get("opset", 17)))
+    diff = check_onnx(net, out, in_channels, size)
+    atol = float(cfg.get("atol", 1e-4))
+    if not diff <= atol:
+        raise ExportError(f"{out}: ONNX Runtime differs from eager by {diff:.3g} > atol {atol:g}")
+    log.info("exported %s (max |onnx - eager| = %.2e)", out, diff)
+    print(f"exported {out}: input (B, {in_channels}, {size}, {size}), max |onnx - eager| = {diff:.2e}")
+    return {"out": str(out), "max_abs_diff": diff}
+
+
+@hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    export(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""The rectangle metric (grasp success rate) of the paper, as a function and as a torchmetrics Metric.
+
+A predicted grasp is correct when, for SOME single ground-truth polygon, both hold:
+
+- the angle difference modulo pi is below ``angle_threshold_deg`` (the ground-truth angle is
+  ``polygons_to_grasps(gt)[..., 2]``, i.e. the direction of its p0->p1 edge);
+- the exact polygon IoU (Jaccard index) of the predicted rectangle ``grasps_to_polygons(pred[:5])`` (with
+  the row's own jaw) and that same ground-truth polygon exceeds ``iou_threshold``.
+
+Rows with score <= 0 (the decoder's padding) are never correct. An image with no ground-truth polygon
+counts as a failure (it still counts in the denominator).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torchmetrics import Metric
+
+from effgrasp.geometry import angle_difference, grasps_to_polygons, pairwise_polygon_iou, polygons_to_grasps
+
+
+def grasp_success(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    angle_threshold_deg: float = 30.0,
+    iou_threshold: float = 0.25,
+) -> torch.Tensor:
+    """Per-prediction correctness under the rectangle metric.
+
+    Args:
+        pred: ``(k, 6)`` rows ``(cx, cy, angle, length, jaw, score)`` (pixels, radians).
+        gt: ``(N, 4, 2)`` ground-truth polygons (x, y) in the same pixels; N may be 0.
+        angle_threshold_deg: the angle difference must be strictly below this (degrees).
+        iou_threshold: the IoU must be strictly above this.
+
+    Returns:
+        ``(k,)`` bool tensor.
+    """
+    pred = torch.as_tensor(pred)
+    gt = torch.as_tensor(gt).reshape(-1, 4, 2)
+    k = pred.shape[0]
+    if k == 0 or gt.shape[0] == 0:
+        return torch.zeros(k, dtype=torch.bool, device=pred.device)
+    pred64 = pred.to(torch.float64)
+    gt64 = gt.to(device=pred.device, dtype=torch.float64)
+    iou = pairwise_polygon_iou(grasps_to_polygons(pred64[:, :5]), gt64)  # (k, N)
+    gt_angle = polygons_to_grasps(gt64)[:, 2]
+    angle_ok = angle_difference(pred64[:, 2, None], gt_angle[None, :]) < math.radians(angle_threshold_deg)
+    return ((iou > iou_threshold) & angle_ok).any(dim=1) & (pred64[:, 5] > 0)
+
+
+class GraspSuccessRate(Metric):
+    """Fraction of images whose top-1 (and any of the top-k) predicted grasps are correct.
+
+    ``update(pred (B, k, 6), gt: list of B tensors (N_i, 4, 2))``; ``compute()`` returns
+    ``{"top1": tensor, "topk": tensor}`` (fractions in [0, 1]; 0 before any image). States are sums
+    (``top1_correct``, ``topk_correct``, ``total``), so the metric is exact under DDP.
+    """
+
+    full_state_update = False
+    higher_is_better = True
+    is_differentiable = False
+
+    def __init__(self, angle_threshold_deg: float = 30.0, iou_threshold: float = 0.25, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.angle_threshold_deg = float(angle_threshold_deg)
+        self.iou_threshold = float(iou_threshold)
+        self.add_state("top1_correct", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+        self.add_state("topk_correct", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+        self.add_state("total", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def update(self, pred: torch.Tensor, gt: list[torch.Tensor]) -> None:
+        """Add a batch: ``pred (B, k, 6)`` decoded grasps, ``gt`` a list of B polygon tensors."""
+        if pred.dim() != 3 or pred.shape[-1] != 6:
+            raise ValueError(f"pred must have shape (B, k, 6), got {tuple(pred.shape)}")
+        if len(gt) != pred.shape[0]:
+            raise ValueError(f"got {pred.shape[0]} predictions but {len(gt)} ground-truth entries")
+        top1 = 0
+        topk = 0
+        for rows, polygons in zip(pred.detach(), gt, strict=True):
+            ok = grasp_success(rows, polygons, self.angle_threshold_deg, self.iou_threshold)
+            top1 += int(ok[:1].any())
+            topk += int(ok.any())
+        self.top1_correct += top1
+        self.topk_correct += topk
+        self.total += pred.shape[0]
+
+    def compute(self) -> dict[str, torch.Tensor]:
+        total = self.total.clamp_min(1).to(torch.float32)
+        return {
+            "top1": self.top1_correct.to(torch.float32) / total,
+            "topk": self.topk_correct.to(torch.float32) / total,
+        }

@@ -1,0 +1,152 @@
+"""The LightningModule: wires a grasp network, the Smooth L1 loss, the decoder and the rectangle metric.
+
+Shapes: a batch is the dict made by `effgrasp.data.datamodule.collate_grasps`:
+``image`` (B, C, S, S), ``q``/``cos``/``sin``/``width`` (B, 1, S, S) and ``polygons`` a list of B
+tensors (N_i, 4, 2) in output pixels. The network maps ``image`` to a dict with the same four keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from effgrasp.metrics import GraspSuccessRate
+from effgrasp.representation import decode
+
+MAP_KEYS = ("q", "cos", "sin", "width")
+
+
+def grasp_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], beta: float = 1.0) -> dict:
+    """Smooth L1 (``beta`` = the paper's σ = 1) of each of the four maps, and their sum.
+
+    Each term is the mean over pixels and batch of one map; ``loss`` is the sum of the four terms,
+    as in the paper's loss equation (and GR-ConvNet's code). Returns a dict with keys
+    ``loss``, ``q``, ``cos``, ``sin``, ``width`` (scalar tensors).
+    """
+    terms = {key: F.smooth_l1_loss(pred[key], target[key], beta=beta) for key in MAP_KEYS}
+    terms["loss"] = sum(terms[key] for key in MAP_KEYS)
+    return terms
+
+
+class GraspModule(L.LightningModule):
+    """Train a generative grasp network and evaluate it with the rectangle metric.
+
+    Args:
+        net: ``nn.Module`` mapping (B, C, H, W) to dict(q, cos, sin, width) of (B, 1, H, W).
+        optimizer: a partial taking the parameters (Hydra ``_partial_: true``), e.g. Adam(lr=1e-3).
+        scheduler: optional partial taking the optimizer; stepped every epoch.
+        max_width_px: the constant the encoder divided the width map by (pixels); the decoder
+            multiplies by it. Must equal the representation's ``max_width_px``.
+        top_k: grasps decoded per image for the top-k figure (top-1 is always the first).
+        min_distance, threshold, smooth_sigma: decoder settings (see `effgrasp.representation.decode`).
+        jaw_ratio: predicted jaw = ``jaw_ratio`` × predicted opening (DESIGN.md: 1/2).
+        angle_threshold_deg, iou_threshold: the rectangle metric (30°, 0.25).
+        beta: Smooth L1 transition point.
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        optimizer: Callable[..., torch.optim.Optimizer] | None = None,
+        scheduler: Callable[..., Any] | None = None,
+        max_width_px: float = 150.0,
+        top_k: int = 5,
+        min_distance: int = 10,
+        threshold: float = 0.1,
+        smooth_sigma: float = 2.0,
+        jaw_ratio: float = 0.5,
+        angle_threshold_deg: float = 30.0,
+        iou_threshold: float = 0.25,
+        beta: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
+        self.net = net
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.decode_kwargs = dict(
+            k=top_k,
+            min_distance=min_distance,
+            threshold=threshold,
+            smooth_sigma=smooth_sigma,
+            max_width_px=max_width_px,
+            jaw_ratio=jaw_ratio,
+        )
+        metric_kwargs = dict(angle_threshold_deg=angle_threshold_deg, iou_threshold=iou_threshold)
+        self.val_metric = GraspSuccessRate(**metric_kwargs)
+        self.test_metric = GraspSuccessRate(**metric_kwargs)
+        self.beta = beta
+        # Plain-data description of how to rebuild this run's net and inputs (model config,
+        # modality, output size, split...), set by `effgrasp.train.train`; saved in checkpoints
+        # so that eval/predict/export can load them with ``torch.load(weights_only=True)``.
+        self.run_info: dict[str, Any] = {}
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(B, C, H, W) → dict(q, cos, sin, width), each (B, 1, H, W)."""
+        return self.net(image)
+
+    def predict_grasps(self, maps: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Decode network maps to (B, k, 6) rows (cx, cy, angle, length, jaw, score)."""
+        return decode({key: maps[key].float() for key in MAP_KEYS}, **self.decode_kwargs)
+
+    def _shared_step(self, batch: dict, stage: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        maps = self(batch["image"])
+        terms = grasp_loss(maps, batch, beta=self.beta)
+        batch_size = batch["image"].shape[0]
+        on_step = stage == "train"
+        self.log(f"{stage}/loss", terms["loss"], prog_bar=True, on_step=on_step, on_epoch=True,
+                 batch_size=batch_size, sync_dist=not on_step)
+        for key in MAP_KEYS:
+            self.log(f"{stage}/loss_{key}", terms[key], on_step=False, on_epoch=True,
+                     batch_size=batch_size, sync_dist=True)
+        return terms["loss"], maps
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        loss, _ = self._shared_step(batch, "train")
+        return loss
+
+    def _eval_step(self, batch: dict, stage: str, metric: GraspSuccessRate) -> None:
+        _, maps = self._shared_step(batch, stage)
+        metric.update(self.predict_grasps(maps), batch["polygons"])
+
+    def _log_metric(self, stage: str, metric: GraspSuccessRate) -> None:
+        rates = metric.compute()
+        self.log(f"{stage}/acc", rates["top1"], prog_bar=True, sync_dist=False)
+        self.log(f"{stage}/acc_topk", rates["topk"], sync_dist=False)
+        metric.reset()
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch, "val", self.val_metric)
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metric("val", self.val_metric)
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch, "test", self.test_metric)
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metric("test", self.test_metric)
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
+        """Decoded grasps of a batch: ``{"index": (B,), "grasps": (B, k, 6)}`` in output pixels."""
+        return {"index": batch["index"], "grasps": self.predict_grasps(self(batch["image"]))}
+
+    def configure_optimizers(self):
+        if self.optimizer_factory is None:
+            raise ValueError("GraspModule was built without an optimizer: it can evaluate, not train")
+        optimizer = self.optimizer_factory(self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["effgrasp"] = self.run_info
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self.run_info = checkpoint.get("effgrasp", {})

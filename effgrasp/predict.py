@@ -1,0 +1,251 @@
+"""``effgrasp-predict``: grasps for your own RGB and/or depth image.
+
+    effgrasp-predict ckpt_path=FILE rgb=FILE depth=FILE [depth_scale=0.001] [out=DIR] [k=5]
+
+The image is cropped and resized as the eval transform does (a centre square of side
+``crop_size``, default the shorter side, resized to the network input), the network's maps are
+decoded, and the grasps are mapped back to the original pixels. Prints a JSON list of the top-k
+grasps ``{cx, cy, angle_deg, length_px, jaw_px, score}`` (pixels of the input image; angle
+counter-clockwise from the image x-axis, as seen) and writes ``<stem>_grasps.png`` (the grasps drawn
+on the image), ``<stem>_maps.png`` (q / angle / width maps) and ``<stem>_grasps.json`` into ``out``.
+
+Depth: TIFF (float metres), NPY, or 16-bit PNG; ``depth_scale`` multiplies the stored values to give
+metres (0.001 for millimetres). Holes (NaN, 0) are inpainted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import cv2
+import hydra
+import numpy as np
+import tifffile
+import torch
+from omegaconf import DictConfig
+
+from effgrasp.config import CONF_DIR, load_checkpoint
+from effgrasp.data.files import inpaint_depth
+from effgrasp.data.sample import network_input
+from effgrasp.data.transforms import SampleTransform
+from effgrasp.geometry import grasps_to_polygons
+from effgrasp.representation import decode
+
+log = logging.getLogger("effgrasp.predict")
+
+# Median depth above this many metres after ``depth_scale`` means the units are wrong.
+MAX_PLAUSIBLE_DEPTH_M = 20.0
+
+
+class InputError(ValueError):
+    """An input image that cannot be used; the message names the file and what to do."""
+
+
+def check_size(shape: tuple[int, ...], path: Path, max_pixels: int) -> None:
+    """Refuse images with more than ``max_pixels`` pixels."""
+    pixels = int(shape[0]) * int(shape[1])
+    if pixels > max_pixels:
+        raise InputError(f"{path}: {shape[1]}x{shape[0]} = {pixels} pixels exceeds max_pixels={max_pixels}; "
+                         "downscale the image or raise max_pixels")
+
+
+def image_header_shape(path: Path) -> tuple[int, int] | None:
+    """(H, W) of a PNG/JPEG read from its header without decoding the pixels (None when unknown)."""
+    data = path.read_bytes()[:64 * 1024]
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+    if data[:2] == b"\xff\xd8":
+        k = 2
+        while k + 9 < len(data):
+            if data[k] != 0xFF:
+                k += 1
+                continue
+            marker, length = data[k + 1], int.from_bytes(data[k + 2:k + 4], "big")
+            if marker in (0xC0, 0xC1, 0xC2):
+                return int.from_bytes(data[k + 5:k + 7], "big"), int.from_bytes(data[k + 7:k + 9], "big")
+            k += 2 + length
+    return None
+
+
+def read_rgb_input(path: Path, max_pixels: int) -> np.ndarray:
+    """An RGB PNG/JPEG as (H, W, 3) uint8 (8- or 16-bit files; alpha dropped)."""
+    if not path.is_file():
+        raise InputError(f"{path}: RGB file not found")
+    shape = image_header_shape(path)
+    if shape is not None:
+        check_size(shape, path, max_pixels)
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path}: not a readable PNG/JPEG image")
+    check_size(image.shape, path, max_pixels)
+    if image.dtype == np.uint16:
+        image = (image / 257.0).round().astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise InputError(f"{path}: RGB image of dtype {image.dtype}; expected 8- or 16-bit")
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    elif image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    else:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return image
+
+
+def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndarray:
+    """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes inpainted."""
+    if not path.is_file():
+        raise InputError(f"{path}: depth file not found")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".tif", ".tiff"):
+            depth = tifffile.imread(str(path))
+        elif suffix == ".npy":
+            depth = np.load(path, allow_pickle=False)
+        elif suffix == ".png":
+            depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if depth is None:
+                raise InputError(f"{path}: not a readable PNG image")
+        else:
+            raise InputError(f"{path}: unknown depth format {suffix!r}; use .tiff, .npy or 16-bit .png")
+    except InputError:
+        raise
+    except Exception as err:  # noqa: BLE001 - any decoder failure is a bad file
+        raise InputError(f"{path}: depth file cannot be read ({type(err).__name__}: {err})") from err
+    depth = np.asarray(depth)
+    if depth.ndim == 3 and depth.shape[2] == 1:
+        depth = depth[..., 0]
+    if depth.ndim != 2:
+        raise InputError(f"{path}: depth has shape {depth.shape}; expected a single-channel (H, W) image")
+    check_size(depth.shape, path, max_pixels)
+    if depth.dtype == np.uint8:
+        raise InputError(f"{path}: 8-bit depth cannot hold metric depth; give float metres or 16-bit millimetres "
+                         "with depth_scale=0.001")
+    if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
+        raise InputError(f"{path}: depth of dtype {depth.dtype}; expected float or 16-bit integers")
+    depth = depth.astype(np.float32) * np.float32(depth_scale)
+    valid = np.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        raise InputError(f"{path}: depth has no valid pixel (all NaN or zero)")
+    median = float(np.median(depth[valid]))
+    if median > MAX_PLAUSIBLE_DEPTH_M:
+        raise InputError(f"{path}: median depth {median:.1f} m after depth_scale={depth_scale:g} is implausible; "
+                         "for depth in millimetres pass depth_scale=0.001")
+    return inpaint_depth(depth)
+
+
+def grasp_records(grasps: torch.Tensor, matrix: np.ndarray) -> list[dict]:
+    """(k, 6) decoded rows in network pixels → dicts in the input image's pixels (rows with score 0 dropped).
+
+    ``matrix`` is the (3, 3) input → network similarity of the eval transform (scale and shift only),
+    so the angle is unchanged and lengths divide by the scale.
+    """
+    scale = float(matrix[0, 0])
+    records = []
+    for cx, cy, angle, length, jaw, score in grasps.tolist():
+        if score <= 0:
+            continue
+        records.append({
+            "cx": float((cx - matrix[0, 2]) / scale),
+            "cy": float((cy - matrix[1, 2]) / scale),
+            "angle_deg": math.degrees(angle),
+            "length_px": length / scale,
+            "jaw_px": jaw / scale,
+            "score": score,
+        })
+    return records
+
+
+def draw_grasps(image: np.ndarray, records: list[dict]) -> np.ndarray:
+    """The grasps drawn on an (H, W, 3) uint8 image: jaws red, opening edges green, best thicker."""
+    canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR).copy()
+    thickness = max(1, round(max(image.shape[:2]) / 300))
+    for rank, rec in enumerate(records):
+        row = torch.tensor([[rec["cx"], rec["cy"], math.radians(rec["angle_deg"]), rec["length_px"], rec["jaw_px"]]])
+        corners = grasps_to_polygons(row)[0].numpy()
+        p = [tuple(int(round(v)) for v in c) for c in corners]
+        width = thickness * (2 if rank == 0 else 1)
+        cv2.line(canvas, p[0], p[1], (0, 200, 0), width)
+        cv2.line(canvas, p[2], p[3], (0, 200, 0), width)
+        cv2.line(canvas, p[1], p[2], (0, 0, 255), width)
+        cv2.line(canvas, p[3], p[0], (0, 0, 255), width)
+    return canvas
+
+
+def save_maps(path: Path, maps: dict[str, torch.Tensor], max_width_px: float) -> None:
+    """A PNG with the q, angle (½·atan2(sin, cos), degrees) and width (network pixels) maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    q = maps["q"][0, 0].numpy()
+    angle = np.degrees(0.5 * np.arctan2(maps["sin"][0, 0].numpy(), maps["cos"][0, 0].numpy()))
+    width = maps["width"][0, 0].numpy() * max_width_px
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    for ax, (title, data, cmap, lim) in zip(axes, [("quality q", q, "jet", (0, 1)),
+                                                   ("angle (deg)", angle, "hsv", (-90, 90)),
+                                                   ("opening (px)", width, "jet", (0, max_width_px))], strict=True):
+        shown = ax.imshow(data, cmap=cmap, vmin=lim[0], vmax=lim[1])
+        ax.set_title(title)
+        ax.axis("off")
+        fig.colorbar(shown, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def predict(cfg: DictConfig) -> list[dict]:
+    """Run ``cfg.ckpt_path`` on ``cfg.rgb`` / ``cfg.depth``; print and return the grasp list."""
+    net, info = load_checkpoint(cfg.ckpt_path)
+    data = info.get("data", {})
+    modality, size = data.get("modality", "rgbd"), int(data.get("output_size", 300))
+    max_pixels = int(cfg.get("max_pixels", 50_000_000))
+    rgb = depth = None
+    if "rgb" in modality:
+        if not cfg.get("rgb"):
+            raise InputError(f"this checkpoint takes modality {modality!r}: pass rgb=FILE")
+        rgb = read_rgb_input(Path(cfg.rgb), max_pixels)
+    if "d" in modality:
+        if not cfg.get("depth"):
+            raise InputError(f"this checkpoint takes modality {modality!r}: pass depth=FILE")
+        depth = read_depth_input(Path(cfg.depth), float(cfg.get("depth_scale", 1.0)), max_pixels)
+    if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
+        raise InputError(f"{cfg.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but {cfg.rgb} is "
+                         f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
+
+    transform = SampleTransform(output_size=size, crop_size=cfg.get("crop_size"), augment=False)
+    warped = transform(rgb, depth, None, np.zeros((0, 4, 2), np.float32), index=0)
+    image = torch.from_numpy(network_input(warped.rgb, warped.depth, modality))[None]
+    with torch.no_grad():
+        maps = net(image)
+    module_cfg = info.get("module", {})
+    max_width_px = float(module_cfg.get("max_width_px", 150.0))
+    grasps = decode(maps, k=int(cfg.get("k", 5)), min_distance=int(module_cfg.get("min_distance", 10)),
+                    threshold=float(cfg.threshold if cfg.get("threshold") is not None
+                                    else module_cfg.get("threshold", 0.1)),
+                    smooth_sigma=float(module_cfg.get("smooth_sigma", 2.0)),
+                    max_width_px=max_width_px, jaw_ratio=float(module_cfg.get("jaw_ratio", 0.5)))[0]
+    records = grasp_records(grasps, warped.matrix)
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = Path(cfg.rgb or cfg.depth).stem
+    shown = rgb if rgb is not None else cv2.applyColorMap(
+        cv2.normalize(depth, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
+    cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))
+    save_maps(out / f"{stem}_maps.png", maps, max_width_px)
+    (out / f"{stem}_grasps.json").write_text(json.dumps(records, indent=2) + "\n")
+    print(json.dumps(records, indent=2))
+    return records
+
+
+@hydra.main(config_path=CONF_DIR, config_name="predict", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    predict(cfg)
+
+
+if __name__ == "__main__":
+    main()

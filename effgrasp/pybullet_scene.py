@@ -1,0 +1,276 @@
+"""Shared pybullet helpers of the synthetic dataset (:mod:`effgrasp.synth`) and the grasp trials (:mod:`effgrasp.sim`).
+
+World frame: metres, z up, the ground plane at z = 0.  The camera looks straight down from ``eye`` =
+(x, y, height) at (x, y, 0) with its image *up* along world +y, so image column u grows with world +x and
+image row v grows with world -y.  An effgrasp grasp angle ``a`` (from the image x-axis toward image up) is
+therefore the world yaw of the gripper's opening direction, ``(cos a, sin a, 0)``.
+
+Pixel coordinates are those of the rest of the project: pixel (row i, column j) has its centre at
+``(x, y) = (j, i)``, so the principal point is ``((W - 1) / 2, (H - 1) / 2)`` and a pixel (u, v) of depth d
+(z-distance from the camera, metres) sees the world point
+``X = eye_x + (u - cx) d / fx``, ``Y = eye_y - (v - cy) d / fy``, ``Z = eye_z - d``.
+
+A scene is a plain dict (what ``scene.json`` holds): ``camera`` (:class:`Camera` fields and its intrinsics),
+``objects`` (a list of object records, see :func:`add_object`), ``physics`` and ``gripper``
+(:class:`Gripper` fields).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pybullet
+import pybullet_data
+
+TIMESTEP_S = 1.0 / 240.0
+GRAVITY = -9.81
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A top-down pinhole camera.
+
+    Attributes:
+        width, height: image size in pixels.
+        fov_deg: vertical (= horizontal, square pixels) field of view in degrees.
+        eye: camera position (x, y, z) in metres; it looks at (x, y, 0) with image up = world +y.
+        near, far: clipping planes in metres (used to linearise the z-buffer).
+    """
+
+    width: int = 300
+    height: int = 300
+    fov_deg: float = 2.0 * math.degrees(math.atan(0.2 / 0.6))
+    eye: tuple[float, float, float] = (0.0, 0.0, 0.6)
+    near: float = 0.1
+    far: float = 2.0
+
+    @property
+    def fx(self) -> float:
+        """Focal length in pixels along x (the FOV spans the image height; pixels are square)."""
+        return self.height / (2.0 * math.tan(math.radians(self.fov_deg) / 2.0))
+
+    @property
+    def fy(self) -> float:
+        return self.fx
+
+    @property
+    def cx(self) -> float:
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        return (self.height - 1) / 2.0
+
+    @property
+    def target(self) -> tuple[float, float, float]:
+        return (self.eye[0], self.eye[1], 0.0)
+
+    @property
+    def up(self) -> tuple[float, float, float]:
+        return (0.0, 1.0, 0.0)
+
+    def view_matrix(self) -> list[float]:
+        """pybullet's 16-float column-major view matrix."""
+        return list(pybullet.computeViewMatrix(self.eye, self.target, self.up))
+
+    def projection_matrix(self) -> list[float]:
+        """pybullet's 16-float column-major OpenGL projection matrix (square pixels)."""
+        return list(pybullet.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, self.near, self.far))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything needed to replay the camera: fields, intrinsics and both matrices."""
+        record = asdict(self)
+        record["eye"] = list(self.eye)
+        record.update(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, target=list(self.target), up=list(self.up),
+                      view_matrix=self.view_matrix(), projection_matrix=self.projection_matrix())
+        return record
+
+    @classmethod
+    def from_dict(cls, record: dict[str, Any]) -> Camera:
+        return cls(width=int(record["width"]), height=int(record["height"]), fov_deg=float(record["fov_deg"]),
+                   eye=tuple(float(v) for v in record["eye"]), near=float(record["near"]), far=float(record["far"]))
+
+    @property
+    def plane_px_per_m(self) -> float:
+        """Image pixels per metre on the ground plane (z = 0)."""
+        return self.fx / self.eye[2]
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """A parallel-jaw gripper, metres and degrees.
+
+    Attributes:
+        max_opening: largest distance between the fingers' inner faces.
+        finger_thickness: finger size along the opening direction.
+        finger_length: finger size along z (fingertip to palm).
+        finger_depth: how far the fingertips go below the surface seen at the grasp centre.
+        min_height: the lowest fingertip height above the plane (the descent is clamped there).
+        clearance: free space left between each finger and the object when a label's opening is chosen.
+        jaw_widths: the finger widths (along the jaw direction) that labels are written for.
+        friction_deg: half-angle of the friction cone the analytic antipodal check accepts (30°: a margin
+            under the 45° of the simulated fingers and objects, whose friction coefficients are 1).
+        close_force: finger force limit in newtons (simulation).
+    """
+
+    max_opening: float = 0.085
+    finger_thickness: float = 0.01
+    finger_length: float = 0.05
+    finger_depth: float = 0.02
+    min_height: float = 0.004
+    clearance: float = 0.005
+    jaw_widths: tuple[float, ...] = field(default=(0.01, 0.02, 0.03))
+    friction_deg: float = 30.0
+    close_force: float = 40.0
+
+    def to_dict(self) -> dict[str, Any]:
+        record = asdict(self)
+        record["jaw_widths"] = list(self.jaw_widths)
+        return record
+
+    @classmethod
+    def from_dict(cls, record: dict[str, Any]) -> Gripper:
+        values = dict(record)
+        values["jaw_widths"] = tuple(values.get("jaw_widths", cls.jaw_widths))
+        return cls(**values)
+
+
+def connect(renderer: str = "tiny") -> tuple[int, str]:
+    """Open a DIRECT pybullet client; with ``renderer="egl"`` try to load the EGL plugin first.
+
+    Returns:
+        ``(client id, renderer actually used: "tiny" | "egl")``; falls back to TinyRenderer with a warning
+        when the plugin cannot be loaded.
+    """
+    client = pybullet.connect(pybullet.DIRECT)
+    pybullet.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
+    used = "tiny"
+    if renderer == "egl":
+        plugin = -1
+        try:
+            import pkgutil
+
+            egl = pkgutil.get_loader("eglRenderer")
+            if egl is not None:
+                plugin = pybullet.loadPlugin(egl.get_filename(), "_eglRendererPlugin", physicsClientId=client)
+            else:
+                plugin = pybullet.loadPlugin("eglRendererPlugin", physicsClientId=client)
+        except Exception:  # the plugin raises or returns -1 depending on what is missing
+            plugin = -1
+        if plugin >= 0:
+            used = "egl"
+        else:
+            warnings.warn("pybullet EGL renderer plugin unavailable; falling back to TinyRenderer", stacklevel=2)
+    elif renderer != "tiny":
+        raise ValueError(f"renderer must be 'tiny' or 'egl', got {renderer!r}")
+    return client, used
+
+
+def reset_world(client: int) -> int:
+    """Empty the world, set gravity and the time step, load the ground plane; returns the plane's body id."""
+    pybullet.resetSimulation(physicsClientId=client)
+    pybullet.setGravity(0.0, 0.0, GRAVITY, physicsClientId=client)
+    pybullet.setTimeStep(TIMESTEP_S, physicsClientId=client)
+    plane = pybullet.loadURDF("plane.urdf", physicsClientId=client)
+    pybullet.changeDynamics(plane, -1, lateralFriction=1.0, physicsClientId=client)
+    return plane
+
+
+def add_object(client: int, record: dict[str, Any]) -> int:
+    """Create one object from its record and return its body id (-1 when pybullet cannot load it).
+
+    Records: ``{"kind": "urdf", "urdf": path relative to pybullet_data, "scale": globalScaling, ...}`` or
+    ``{"kind": "box", "half_extents": [hx, hy, hz] metres, "mass": kg, ...}``; both with ``position``
+    (x, y, z) and ``orientation`` (quaternion x, y, z, w) and optionally ``rgba``.
+    """
+    position = record["position"]
+    orientation = record["orientation"]
+    if record["kind"] == "urdf":
+        try:
+            body = pybullet.loadURDF(record["urdf"], position, orientation, globalScaling=float(record["scale"]),
+                                     physicsClientId=client)
+        except pybullet.error:
+            return -1
+    elif record["kind"] == "box":
+        half = [float(v) for v in record["half_extents"]]
+        collision = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        visual = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half,
+                                            rgbaColor=record.get("rgba", [0.8, 0.3, 0.2, 1.0]),
+                                            physicsClientId=client)
+        body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
+                                        physicsClientId=client)
+        pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
+    else:
+        raise ValueError(f"unknown object kind {record['kind']!r}")
+    if "rgba" in record and record["kind"] == "urdf":
+        pybullet.changeVisualShape(body, -1, rgbaColor=record["rgba"], physicsClientId=client)
+    return body
+
+
+def build_scene(client: int, scene: dict[str, Any]) -> list[int]:
+    """Reset the world and place the scene's objects at their saved (settled) poses; returns their body ids."""
+    reset_world(client)
+    bodies = []
+    for record in scene["objects"]:
+        body = add_object(client, record)
+        if body < 0:
+            raise RuntimeError(f"cannot load object {record}")
+        bodies.append(body)
+    return bodies
+
+
+def render(client: int, camera: Camera, renderer: str = "tiny") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Render the camera view.
+
+    Returns:
+        ``rgb (H, W, 3) uint8``, ``depth (H, W) float32`` metres (z-distance from the camera, linearised from
+        the z-buffer as ``far·near / (far - (far - near)·zbuf)``), ``segmentation (H, W) int32`` body ids
+        (-1 where nothing is seen).
+    """
+    engine = pybullet.ER_BULLET_HARDWARE_OPENGL if renderer == "egl" else pybullet.ER_TINY_RENDERER
+    _, _, rgba, zbuf, seg = pybullet.getCameraImage(camera.width, camera.height, camera.view_matrix(),
+                                                   camera.projection_matrix(), renderer=engine,
+                                                   physicsClientId=client)
+    rgb = np.asarray(rgba, dtype=np.uint8).reshape(camera.height, camera.width, 4)[..., :3].copy()
+    zbuf = np.asarray(zbuf, dtype=np.float64).reshape(camera.height, camera.width)
+    near, far = camera.near, camera.far
+    depth = (far * near / (far - (far - near) * zbuf)).astype(np.float32)
+    segmentation = np.asarray(seg, dtype=np.int32).reshape(camera.height, camera.width)
+    return rgb, depth, segmentation
+
+
+def pixel_to_world(camera: Camera, u: float, v: float, depth: float) -> tuple[float, float, float]:
+    """World point (metres) seen at image pixel (u, v) at z-distance ``depth`` from the camera."""
+    ex, ey, ez = camera.eye
+    return (ex + (u - camera.cx) * depth / camera.fx, ey - (v - camera.cy) * depth / camera.fy, ez - depth)
+
+
+def load_scene(scene: str | Path | dict[str, Any]) -> dict[str, Any]:
+    """A scene dict from a scene directory, a ``scene.json`` path, or the dict itself (returned as is).
+
+    The dict gets ``"directory"`` (the scene directory) when it was read from disk.
+    """
+    if isinstance(scene, dict):
+        return scene
+    path = Path(scene)
+    if path.is_dir():
+        path = path / "scene.json"
+    record = json.loads(path.read_text())
+    record["directory"] = str(path.parent)
+    return record
+
+
+def scene_depth(scene: dict[str, Any]) -> np.ndarray:
+    """The saved perfect depth image ``(H, W)`` float32 metres of a scene (``scene["depth"]`` if present)."""
+    if "depth" in scene:
+        return np.asarray(scene["depth"], dtype=np.float32)
+    import tifffile
+
+    directory = Path(scene["directory"])
+    return tifffile.imread(str(directory / f"0_{scene['id']}_perfect_depth.tiff")).astype(np.float32)

@@ -1,0 +1,564 @@
+"""Synthetic grasping scenes rendered with pybullet, written in the Jacquard on-disk format.
+
+``effgrasp-synth out=DIR scenes=N res=300 seed=S objects=train|test`` (Hydra, ``conf/synth.yaml``) calls
+:func:`generate_scenes`, which writes one folder per scene::
+
+    DIR/<id>/0_<id>_RGB.png             (res, res, 3) uint8
+    DIR/<id>/0_<id>_perfect_depth.tiff  (res, res) float32 metres, z-distance from the camera, zlib-compressed
+    DIR/<id>/0_<id>_mask.png            (res, res) uint8, 255 on the objects, 0 elsewhere
+    DIR/<id>/0_<id>_grasps.txt          one positive grasp a line, ``x;y;theta;w;h`` (Jacquard's format)
+    DIR/<id>/scene.json                 objects (URDF path relative to ``pybullet_data.getDataPath()`` or box
+                                        size, scale, settled pose), camera, gripper and physics: enough to replay
+
+Scene ids are ``f"{prefix}{seed:04d}_{index:05d}"`` with prefix ``train``/``test`` (or the primitive's name).
+
+Scenes: ``objects_per_scene`` objects from ``pybullet_data/random_urdfs`` (or box primitives) are dropped on
+a plane and simulated until at rest; a top-down camera (:class:`effgrasp.pybullet_scene.Camera`: image up =
+world +y) renders RGB, depth (from the z-buffer) and the segmentation mask.  Object families: object id
+``k`` (``random_urdfs/kkk``) belongs to ``test`` when ``k % 5 == 0`` and to ``train`` otherwise; an object
+that fails to load, falls out of view or yields no grasp is skipped (the scene is redrawn).
+
+Labels (:func:`label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
+are checked analytically on the orthographic height map (:func:`orthographic_height_map`) for a parallel-jaw
+gripper (:class:`effgrasp.pybullet_scene.Gripper`): the fingertips descend to ``finger_depth`` below the
+surface at the grasp centre (not below ``min_height``), both finger footprints must be free down there, the
+palm must clear the object, and the two contacts must be antipodal within the friction cone
+(:func:`analytic_check`).  Each accepted grasp is written once per accepted jaw width.
+
+Theta convention of ``grasps.txt`` (pinned on the real Jacquard files in ``../shared/data/jacquard``): theta
+is in degrees measured from the image x-axis toward image *down* (clockwise as seen), i.e.
+``theta_deg = -degrees(angle)`` for an effgrasp angle; ``w`` is the opening and ``h`` the jaw.  On the real
+files this reading puts both finger positions (0.6 w from the centre) off the object mask for 90 % of the
+grasps, against 73 % for the opposite sign (and 30-39 % when ``h`` is taken as the opening).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import hydra
+import numpy as np
+import pybullet
+import pybullet_data
+import tifffile
+from omegaconf import DictConfig, OmegaConf
+
+from effgrasp.pybullet_scene import TIMESTEP_S, Camera, Gripper, add_object, connect, render, reset_world
+
+OBJECT_COUNT = 1000
+FAMILIES = ("train", "test")
+SHAPES = ("urdf", "bar", "box")
+
+
+# ----------------------------------------------------------------------------------------------- objects
+
+
+def object_family(objects: str) -> list[int]:
+    """The ``random_urdfs`` ids of a family: ``test`` = ids with ``id % 5 == 0``, ``train`` = the others."""
+    if objects not in FAMILIES:
+        raise ValueError(f"objects must be one of {FAMILIES}, got {objects!r}")
+    return [k for k in range(OBJECT_COUNT) if (k % 5 == 0) == (objects == "test")]
+
+
+def urdf_path(object_id: int) -> str:
+    """The URDF of ``random_urdfs`` object ``object_id``, relative to ``pybullet_data.getDataPath()``."""
+    return f"random_urdfs/{object_id:03d}/{object_id:03d}.urdf"
+
+
+@functools.cache
+def native_extent(object_id: int) -> float:
+    """Largest axis-aligned extent (metres) of a ``random_urdfs`` mesh at ``globalScaling = 1``."""
+    directory = Path(pybullet_data.getDataPath()) / "random_urdfs" / f"{object_id:03d}"
+    urdf = (directory / f"{object_id:03d}.urdf").read_text()
+    scale = 1.0
+    marker = 'scale="'
+    if marker in urdf:
+        scale = float(urdf.split(marker, 1)[1].split()[0])
+    vertices = [line.split()[1:4] for line in (directory / f"{object_id:03d}.obj").read_text().splitlines()
+                if line.startswith("v ")]
+    points = np.asarray(vertices, dtype=np.float64) * scale
+    return float((points.max(axis=0) - points.min(axis=0)).max())
+
+
+def random_quaternion(rng: np.random.Generator) -> list[float]:
+    """A uniformly random rotation as a quaternion (x, y, z, w)."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return [float(v) for v in q]
+
+
+def sample_object_records(rng: np.random.Generator, family: Sequence[int], objects_per_scene: int = 1,
+                          shape: str = "urdf", extent_range: tuple[float, float] = (0.04, 0.10),
+                          spread: float = 0.03) -> list[dict[str, Any]]:
+    """Random object records (before settling) for one scene; see :func:`effgrasp.pybullet_scene.add_object`.
+
+    ``urdf`` objects are scaled so that their largest extent is uniform in ``extent_range`` (metres); ``bar``
+    is a thin box (8-12 cm × 1.2-2 cm × 1.5-2.5 cm) lying flat with a random yaw; ``box`` a box of 2-6 cm
+    sides.  Positions are uniform in a square of half side ``spread`` (+ 2 cm per extra object).
+    """
+    half_side = spread + 0.02 * (objects_per_scene - 1)
+    records = []
+    for index in range(objects_per_scene):
+        x, y = (float(v) for v in rng.uniform(-half_side, half_side, size=2))
+        rgba = [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]
+        drop = 0.02 + 0.06 * index
+        if shape == "urdf":
+            object_id = int(rng.choice(family))
+            extent = float(rng.uniform(*extent_range))
+            records.append(dict(kind="urdf", object_id=object_id, urdf=urdf_path(object_id),
+                                scale=extent / native_extent(object_id), position=[x, y, drop + extent / 2],
+                                orientation=random_quaternion(rng), rgba=rgba))
+            continue
+        if shape == "bar":
+            half = [rng.uniform(0.04, 0.06), rng.uniform(0.006, 0.01), rng.uniform(0.0075, 0.0125)]
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            orientation = list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw]))
+        elif shape == "box":
+            half = [rng.uniform(0.01, 0.03) for _ in range(3)]
+            orientation = random_quaternion(rng)
+        else:
+            raise ValueError(f"shape must be one of {SHAPES}, got {shape!r}")
+        half = [float(v) for v in half]
+        records.append(dict(kind="box", object_id=-1, half_extents=half, mass=0.1,
+                            position=[x, y, drop + max(half)], orientation=orientation, rgba=rgba))
+    return records
+
+
+def settle(client: int, bodies: Sequence[int], max_steps: int = 720, min_steps: int = 24,
+           speed_tol: float = 2e-3) -> int:
+    """Step until every body's linear (m/s) and angular (rad/s) speed stays below ``speed_tol`` for 10
+    consecutive steps (after ``min_steps``), at most ``max_steps``; returns the number of steps taken."""
+    calm = 0
+    for step in range(1, max_steps + 1):
+        pybullet.stepSimulation(physicsClientId=client)
+        fastest = 0.0
+        for body in bodies:
+            linear, angular = pybullet.getBaseVelocity(body, physicsClientId=client)
+            fastest = max(fastest, *(abs(v) for v in linear), *(abs(v) for v in angular))
+        calm = calm + 1 if fastest < speed_tol else 0
+        if step >= min_steps and calm >= 10:
+            return step
+    return max_steps
+
+
+# ----------------------------------------------------------------------------------------------- labels
+
+
+def orthographic_height_map(depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """Heights above the plane seen from straight above, on the image grid at ground-plane scale.
+
+    Args:
+        depth: ``(H, W)`` float32 z-distance from the camera (metres).
+    Returns:
+        ``(H, W)`` float32 metres: cell (row i, column j) holds the height of the highest surface point whose
+        world (X, Y) is that of ground pixel (j, i) (ground-plane scale ``camera.plane_px_per_m`` px/m).
+        Cells that no image pixel reaches (hidden behind an object) take the lowest valid neighbour within
+        two cells, else 0.
+    """
+    height, width = depth.shape
+    ez = camera.eye[2]
+    rows, cols = np.mgrid[0:height, 0:width]
+    factor = depth / ez
+    u = np.rint((cols - camera.cx) * factor + camera.cx).astype(np.int64)
+    v = np.rint((rows - camera.cy) * factor + camera.cy).astype(np.int64)
+    z = np.maximum(ez - depth, 0.0).astype(np.float32)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    flat = np.full(height * width, -1.0, dtype=np.float32)
+    np.maximum.at(flat, (v[inside] * width + u[inside]), z[inside])
+    grid = flat.reshape(height, width)
+    for _ in range(2):
+        holes = grid < 0
+        if not holes.any():
+            break
+        lowest = cv2.erode(np.where(holes, np.float32(np.inf), grid), np.ones((3, 3), np.uint8))
+        grid = np.where(holes & np.isfinite(lowest), lowest, grid)
+    return np.where(grid < 0, np.float32(0.0), grid).astype(np.float32)
+
+
+def _sample_band(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, t: np.ndarray,
+                 v: np.ndarray) -> np.ndarray:
+    """Heights at ``centre + t·e_u + v·e_v`` (nearest cell, 0 outside the map) → ``(N, len(v), len(t))``."""
+    cos = np.cos(angles).astype(np.float32)[:, None, None]
+    sin = np.sin(angles).astype(np.float32)[:, None, None]
+    tt, vv = t.astype(np.float32)[None, None, :], v.astype(np.float32)[None, :, None]
+    x = centres[:, 0, None, None].astype(np.float32) + tt * cos + vv * sin
+    y = centres[:, 1, None, None].astype(np.float32) - tt * sin + vv * cos
+    col = np.rint(x, out=x).astype(np.int32)
+    row = np.rint(y, out=y).astype(np.int32)
+    height, width = height_map.shape
+    inside = (col.view(np.uint32) < width) & (row.view(np.uint32) < height)
+    flat = row * width + col
+    values = np.take(height_map.reshape(-1), flat, mode="clip")
+    values[~inside] = 0.0
+    return values
+
+
+def _edge_slope(edges: np.ndarray, has: np.ndarray, v: np.ndarray, row: np.ndarray, window: int) -> np.ndarray:
+    """Least-squares slope dt/dv of the contact edge ``edges (N, R)`` over rows within ``window`` of
+    ``row (N,)`` that have a contact; NaN where fewer than 3 such rows exist."""
+    near = has & (np.abs(v[None, :] - v[row][:, None]) <= window)
+    count = near.sum(axis=1)
+    vv = np.where(near, v[None, :], 0.0)
+    ee = np.where(near, edges, 0.0)
+    v_mean = vv.sum(axis=1) / np.maximum(count, 1)
+    e_mean = ee.sum(axis=1) / np.maximum(count, 1)
+    dv = np.where(near, v[None, :] - v_mean[:, None], 0.0)
+    de = np.where(near, edges - e_mean[:, None], 0.0)
+    slope = (dv * de).sum(axis=1) / np.maximum((dv * dv).sum(axis=1), 1e-9)
+    return np.where(count >= 3, slope, np.nan)
+
+
+def analytic_check(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, openings: np.ndarray,
+                   jaws: np.ndarray, gripper: Gripper, px_per_m: float,
+                   parts: bool = False) -> np.ndarray | dict[str, np.ndarray]:
+    """Whether each parallel-jaw grasp succeeds by geometry alone, on an orthographic height map.
+
+    Args:
+        height_map: ``(H, W)`` metres above the plane (:func:`orthographic_height_map`).
+        centres: ``(N, 2)`` grasp centres (x, y) in height-map pixels.
+        angles: ``(N,)`` radians, effgrasp convention (opening direction ``(cos a, -sin a)`` in the image).
+        openings: ``(N,)`` distance between the fingers, height-map pixels.
+        jaws: ``(N,)`` or ``(N, J)`` finger widths in height-map pixels (J widths checked per grasp at the
+            cost of one).
+        gripper: finger sizes, descent and friction cone; ``px_per_m`` converts its metres to pixels.
+    Returns:
+        bool, the shape of ``jaws``: the centre is on an object above ``min_height``; with the fingertips at
+        ``z_g = max(h(centre) - finger_depth, min_height)``, both finger footprints (``finger_thickness`` ×
+        jaw, just outside ``±opening/2``) hold nothing above ``z_g``; nothing between the fingers reaches the
+        palm (``z_g + finger_length``); the opening is at most ``max_opening``; something lies between the
+        fingers above ``z_g``; and on both sides the object's wall where the finger first touches it (the
+        innermost-reaching cells above ``z_g`` in the jaw band; wall direction fitted over the band's rows)
+        has its normal within the friction cone (``friction_deg``) of the closing direction.
+        With ``parts``, a dict of the five criteria (``on_object, fits, fingers_free, palm_free,
+        antipodal``), each of that shape, instead of their conjunction.
+    """
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    n = len(centres)
+    jaws = np.asarray(jaws, dtype=np.float64)
+    single = jaws.ndim == 1
+    jaw_half = jaws.reshape(n, -1) / 2.0  # (N, J)
+    if n == 0:
+        return np.zeros(jaws.shape, dtype=bool)
+    angles = np.asarray(angles, dtype=np.float64).reshape(n)
+    half = np.asarray(openings, dtype=np.float64).reshape(n) / 2.0
+    thick = gripper.finger_thickness * px_per_m
+    t_max = math.ceil(float(half.max()) + thick) + 1
+    r_max = math.ceil(float(jaw_half.max()))
+    t = np.arange(-t_max, t_max + 1, dtype=np.float64)
+    v = np.arange(-r_max, r_max + 1, dtype=np.float64)
+    band_heights = _sample_band(height_map, centres, angles, t, v)  # (N, R, T)
+    centre_height = _sample_band(height_map, centres, angles, np.zeros(1), np.zeros(1))[:, 0, 0]
+    grasp_z = np.maximum(centre_height - gripper.finger_depth, gripper.min_height).astype(np.float32)
+    occupied = band_heights > grasp_z[:, None, None]
+    abs_t = np.abs(t)[None, :]
+    finger_zone = (abs_t >= half[:, None] - 1e-6) & (abs_t <= half[:, None] + thick + 1e-6)  # (N, T)
+    between = abs_t < half[:, None] - 1e-6
+    finger_hit = (occupied & finger_zone[:, None, :]).any(axis=2)  # (N, R)
+    palm_z = (grasp_z + gripper.finger_length)[:, None, None]
+    palm_hit = ((band_heights >= palm_z) & (between | finger_zone)[:, None, :]).any(axis=2)
+    contact = occupied & between[:, None, :]
+    has_row = contact.any(axis=2)  # (N, R)
+    big = np.float64(1e9)
+    left_edges = np.where(contact, t[None, None, :], big).min(axis=2)
+    right_edges = np.where(contact, t[None, None, :], -big).max(axis=2)
+    cos_cone = math.cos(math.radians(gripper.friction_deg))
+    on_object = centre_height > gripper.min_height + 1e-3
+    fits = 2.0 * half <= gripper.max_opening * px_per_m + 1e-6
+
+    def within(direction: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        norm = np.linalg.norm(direction, axis=1) * np.linalg.norm(normal, axis=1)
+        cosine = (direction * normal).sum(axis=1) / np.maximum(norm, 1e-12)
+        return np.nan_to_num(cosine, nan=-1.0) >= cos_cone
+
+    results: dict[str, list[np.ndarray]] = {k: [] for k in ("on_object", "fits", "fingers_free", "palm_free",
+                                                            "antipodal")}
+    for j in range(jaw_half.shape[1]):
+        in_band = np.abs(v)[None, :] <= jaw_half[:, j, None] + 1e-6  # (N, R)
+        has = has_row & in_band
+        fingers_free = ~(finger_hit & in_band).any(axis=1)
+        palm_free = ~(palm_hit & in_band).any(axis=1)
+        left_row = np.where(has, left_edges, big).argmin(axis=1)
+        right_row = np.where(has, right_edges, -big).argmax(axis=1)
+        left_slope = _edge_slope(left_edges, has, v, left_row, 2 * r_max + 1)
+        right_slope = _edge_slope(right_edges, has, v, right_row, 2 * r_max + 1)
+        # Each finger pushes along ±e_u; the object's wall where it touches (left wall t = e(v) → inward
+        # normal (1, -s); right wall → (-1, s), in the (t, v) grasp frame, s fitted over the band's rows)
+        # must face the push within the friction cone.
+        push = np.stack([np.ones(n), np.zeros(n)], axis=1)
+        left_ok = within(push, np.stack([np.ones(n), -left_slope], axis=1))
+        right_ok = within(-push, np.stack([-np.ones(n), right_slope], axis=1))
+        antipodal = left_ok & right_ok & has.any(axis=1)
+        for name, value in (("on_object", on_object), ("fits", fits), ("fingers_free", fingers_free),
+                            ("palm_free", palm_free), ("antipodal", antipodal)):
+            results[name].append(value)
+    stacked = {name: np.stack(values, axis=1) for name, values in results.items()}
+    if single:
+        stacked = {name: value[:, 0] for name, value in stacked.items()}
+    if parts:
+        return stacked
+    return np.logical_and.reduce(list(stacked.values()))
+
+
+def _centre_run(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, gripper: Gripper,
+                px_per_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Extent of the object along each candidate's opening line at its grasp height.
+
+    Returns:
+        ``(left, right)`` ``(N,)`` offsets (pixels along ``e_u``) of the outermost cells of the run of cells
+        above ``z_g`` that contains the centre; NaN where the centre itself is not above ``z_g``.
+    """
+    reach = math.ceil(gripper.max_opening * px_per_m / 2.0) + 2
+    t = np.arange(-reach, reach + 1, dtype=np.float64)
+    line = _sample_band(height_map, centres, angles, t, np.zeros(1))[:, 0, :]  # (N, T)
+    centre_height = line[:, reach]
+    grasp_z = np.maximum(centre_height - gripper.finger_depth, gripper.min_height)
+    above = line > grasp_z[:, None]
+    right_count = np.cumprod(above[:, reach:], axis=1).sum(axis=1)  # includes the centre
+    left_count = np.cumprod(above[:, reach::-1], axis=1).sum(axis=1)
+    valid = above[:, reach]
+    left = np.where(valid, -(left_count - 1), np.nan).astype(np.float64)
+    right = np.where(valid, right_count - 1, np.nan).astype(np.float64)
+    return left, right
+
+
+def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: np.random.Generator,
+                 n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300) -> np.ndarray:
+    """Positive grasps of a scene, in image pixels.
+
+    ``n_centres`` random object cells (height above ``min_height`` + 1 mm) × ``n_angles`` angles in
+    [-π/2, π/2) give candidates; each is re-centred on the middle of the object run along its opening line
+    (:func:`_centre_run`), given the opening ``run + 2·clearance`` and checked with :func:`analytic_check`
+    for every jaw width of the gripper.  Duplicates (same centre cell, angle and jaw) are dropped, at most
+    ``max_grasps`` are kept (a random subset).
+
+    Returns:
+        ``(M, 5)`` float64 rows ``(cx, cy, angle, length, jaw)``: image pixels (the height-map point lifted
+        to its surface height and projected through the camera), effgrasp angle in radians.
+    """
+    px_per_m = camera.plane_px_per_m
+    cells = np.argwhere(height_map > gripper.min_height + 1e-3)
+    if len(cells) == 0:
+        return np.zeros((0, 5))
+    picks = cells[rng.choice(len(cells), size=min(n_centres, len(cells)), replace=False)]
+    grid_angles = -math.pi / 2 + math.pi * np.arange(n_angles) / n_angles
+    centres = np.repeat(picks[:, ::-1].astype(np.float64), n_angles, axis=0)
+    angles = np.tile(grid_angles, len(picks))
+    left, right = _centre_run(height_map, centres, angles, gripper, px_per_m)
+    keep = np.isfinite(left)
+    centres, angles, left, right = centres[keep], angles[keep], left[keep], right[keep]
+    middle = (left + right) / 2.0
+    centres = centres + middle[:, None] * np.stack([np.cos(angles), -np.sin(angles)], axis=1)
+    openings = (right - left + 1.0) + 2.0 * gripper.clearance * px_per_m
+    fits = openings <= gripper.max_opening * px_per_m
+    centres, angles, openings = centres[fits], angles[fits], openings[fits]
+    jaw_px = np.asarray(gripper.jaw_widths, dtype=np.float64) * px_per_m
+    # checked in chunks of similar openings: each chunk samples only as far as its widest opening
+    order = np.argsort(openings, kind="stable")
+    centres, angles, openings = centres[order], angles[order], openings[order]
+    ok = np.zeros((len(centres), len(jaw_px)), dtype=bool)
+    for start in range(0, len(centres), 128):
+        chunk = slice(start, start + 128)
+        ok[chunk] = analytic_check(height_map, centres[chunk], angles[chunk], openings[chunk],
+                                   np.tile(jaw_px, (len(centres[chunk]), 1)), gripper, px_per_m)  # (n, J)
+    which, jaw_index = np.nonzero(ok)
+    grasps = np.column_stack([centres[which], angles[which], openings[which], jaw_px[jaw_index]])
+    if len(grasps) == 0:
+        return np.zeros((0, 5))
+    keys = np.column_stack([np.rint(grasps[:, :2]), np.rint(grasps[:, 2] * 1e4), np.rint(grasps[:, 4] * 10)])
+    _, first = np.unique(keys, axis=0, return_index=True)
+    grasps = grasps[np.sort(first)]
+    if len(grasps) > max_grasps:
+        grasps = grasps[np.sort(rng.choice(len(grasps), size=max_grasps, replace=False))]
+    return ortho_to_image(grasps, height_map, camera)
+
+
+def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera) -> np.ndarray:
+    """Map grasps ``(M, 5)`` from height-map pixels to image pixels: the centre is lifted to the surface
+    height under it and projected; length and jaw scale by ``eye_z / (eye_z - h)``; the angle is kept
+    (a top-down camera scales the image about the principal point)."""
+    col = np.clip(np.rint(grasps[:, 0]).astype(int), 0, height_map.shape[1] - 1)
+    row = np.clip(np.rint(grasps[:, 1]).astype(int), 0, height_map.shape[0] - 1)
+    ez = camera.eye[2]
+    zoom = ez / (ez - height_map[row, col].astype(np.float64))
+    out = grasps.copy()
+    out[:, 0] = camera.cx + (grasps[:, 0] - camera.cx) * zoom
+    out[:, 1] = camera.cy + (grasps[:, 1] - camera.cy) * zoom
+    out[:, 3] = grasps[:, 3] * zoom
+    out[:, 4] = grasps[:, 4] * zoom
+    return out
+
+
+def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """Inverse of :func:`ortho_to_image` using the depth image at each grasp centre: ``(M, 5)`` image-pixel
+    grasps → height-map pixels."""
+    grasps = np.asarray(grasps, dtype=np.float64).reshape(-1, 5)
+    col = np.clip(np.rint(grasps[:, 0]).astype(int), 0, depth.shape[1] - 1)
+    row = np.clip(np.rint(grasps[:, 1]).astype(int), 0, depth.shape[0] - 1)
+    shrink = depth[row, col].astype(np.float64) / camera.eye[2]
+    out = grasps.copy()
+    out[:, 0] = camera.cx + (grasps[:, 0] - camera.cx) * shrink
+    out[:, 1] = camera.cy + (grasps[:, 1] - camera.cy) * shrink
+    out[:, 3] = grasps[:, 3] * shrink
+    out[:, 4] = grasps[:, 4] * shrink
+    return out
+
+
+def check_image_grasps(depth: np.ndarray, grasps: np.ndarray, camera: Camera, gripper: Gripper) -> np.ndarray:
+    """:func:`analytic_check` of image-pixel grasps ``(M, 5)`` (cx, cy, angle, length, jaw) of a scene with
+    perfect depth ``depth (H, W)`` metres; returns ``(M,)`` bool."""
+    grasps = np.asarray(grasps, dtype=np.float64).reshape(-1, 5)
+    ortho = image_to_ortho(grasps, depth, camera)
+    height_map = orthographic_height_map(depth, camera)
+    return analytic_check(height_map, ortho[:, :2], ortho[:, 2], ortho[:, 3], ortho[:, 4], gripper,
+                          camera.plane_px_per_m)
+
+
+def jacquard_lines(grasps: np.ndarray) -> str:
+    """Jacquard ``x;y;theta;w;h`` text of effgrasp grasps ``(M, 5)`` (theta = -degrees(angle), see module doc)."""
+    lines = []
+    for cx, cy, angle, length, jaw in np.asarray(grasps, dtype=np.float64).reshape(-1, 5):
+        theta = -math.degrees(angle)
+        lines.append(f"{cx:.4f};{cy:.4f};{theta:.4f};{length:.4f};{jaw:.4f}")
+    return "".join(line + "\n" for line in lines)
+
+
+def grasps_from_jacquard_lines(text: str) -> np.ndarray:
+    """Parse ``x;y;theta;w;h`` lines into effgrasp grasps ``(M, 5)`` (inverse of :func:`jacquard_lines`)."""
+    rows = [[float(v) for v in line.split(";")] for line in text.splitlines() if line.strip()]
+    table = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+    table[:, 2] = -np.radians(table[:, 2])
+    return table
+
+
+# ----------------------------------------------------------------------------------------------- scenes
+
+
+def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[str, Any]], camera: Camera,
+                gripper: Gripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
+                n_angles: int = 12, max_grasps: int = 300, validate: bool = False,
+                min_grasps: int = 1) -> Path | None:
+    """Drop the objects, settle, render, label and write one scene; ``None`` (nothing written) when an object
+    fails to load, an object leaves the view or touches the image border, or fewer than ``min_grasps``
+    grasps are found.  With ``validate`` only grasps that also succeed in :func:`effgrasp.sim.grasp_trials`
+    are written.  Returns the scene directory."""
+    plane = reset_world(client)
+    bodies = []
+    for record in records:
+        body = add_object(client, record)
+        if body < 0:
+            return None
+        bodies.append(body)
+    steps = settle(client, bodies)
+    settled = []
+    for record, body in zip(records, bodies, strict=True):
+        position, orientation = pybullet.getBasePositionAndOrientation(body, physicsClientId=client)
+        settled.append({**record, "position": [float(v) for v in position],
+                        "orientation": [float(v) for v in orientation]})
+    rgb, depth, segmentation = render(client, camera, renderer)
+    objects = (segmentation >= 0) & (segmentation != plane)
+    for body in bodies:
+        if not (segmentation == body).any():
+            return None
+    if objects[0].any() or objects[-1].any() or objects[:, 0].any() or objects[:, -1].any():
+        return None
+    height_map = orthographic_height_map(depth, camera)
+    grasps = label_grasps(height_map, camera, gripper, rng, n_centres, n_angles, max_grasps)
+    scene = {"id": scene_id, "camera": camera.to_dict(), "gripper": gripper.to_dict(), "objects": settled,
+             "physics": {"timestep": TIMESTEP_S, "gravity": [0.0, 0.0, -9.81], "settle_steps": steps},
+             "pybullet_data": "relative to pybullet_data.getDataPath()"}
+    if validate and len(grasps):
+        from effgrasp.sim import grasp_trials
+
+        scene_with_depth = {**scene, "depth": depth}
+        grasps = grasps[np.asarray(grasp_trials(scene_with_depth, grasps), dtype=bool)]
+    if len(grasps) < min_grasps:
+        return None
+    directory = Path(out) / scene_id
+    directory.mkdir(parents=True, exist_ok=True)
+    prefix = directory / f"0_{scene_id}_"
+    cv2.imwrite(f"{prefix}RGB.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(f"{prefix}mask.png", objects.astype(np.uint8) * 255)
+    tifffile.imwrite(f"{prefix}perfect_depth.tiff", depth.astype(np.float32), compression="zlib",
+                     metadata=None, software=None)
+    Path(f"{prefix}grasps.txt").write_text(jacquard_lines(grasps))
+    scene["n_grasps"] = int(len(grasps))
+    (directory / "scene.json").write_text(json.dumps(scene, indent=1, sort_keys=True))
+    return directory
+
+
+def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0, objects: str = "train",
+                    objects_per_scene: int = 1, shape: str = "urdf", renderer: str = "tiny",
+                    validate: bool = False, n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
+                    max_attempts: int = 20, camera_height: float = 0.6, view_width: float = 0.4,
+                    gripper: Gripper | None = None, progress: bool = True) -> list[Path]:
+    """Generate ``scenes`` scenes under ``out`` (see the module doc); deterministic in ``seed``.
+
+    Scene ``i`` draws from ``numpy.random.default_rng([seed, i])`` in a freshly reset world, so it does not
+    depend on the other scenes; up to ``max_attempts`` draws are tried before giving up on it.
+
+    Args:
+        res: image size in pixels (square); the camera sees ``view_width`` metres of the plane from
+            ``camera_height`` metres (0.4 m from 0.6 m: 750 px/m at res = 300).
+        objects: ``train`` or ``test`` family of ``random_urdfs`` (ignored for primitive ``shape``s).
+        shape: ``urdf`` (random_urdfs), ``bar`` (thin boxes lying flat) or ``box``.
+        renderer: ``tiny`` (TinyRenderer) or ``egl`` (falls back to tiny with a warning).
+    Returns:
+        The scene directories, in order.
+    Raises:
+        RuntimeError: a scene found no valid draw in ``max_attempts``.
+    """
+    from tqdm import tqdm
+
+    family = object_family(objects)
+    fov = 2.0 * math.degrees(math.atan(view_width / 2.0 / camera_height))
+    camera = Camera(width=res, height=res, fov_deg=fov, eye=(0.0, 0.0, camera_height))
+    gripper = gripper or Gripper()
+    prefix = objects if shape == "urdf" else shape
+    client, used = connect(renderer)
+    directories = []
+    try:
+        for index in tqdm(range(scenes), disable=not progress, desc="scenes", unit="scene"):
+            rng = np.random.default_rng([seed, index])
+            scene_id = f"{prefix}{seed:04d}_{index:05d}"
+            for _ in range(max_attempts):
+                records = sample_object_records(rng, family, objects_per_scene, shape)
+                directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
+                                        n_angles, max_grasps, validate)
+                if directory is not None:
+                    directories.append(directory)
+                    break
+            else:
+                raise RuntimeError(f"scene {scene_id}: no valid draw in {max_attempts} attempts")
+    finally:
+        pybullet.disconnect(client)
+    return directories
+
+
+# An absolute path: a relative "../conf" is resolved as the Python module ``conf`` when the module lives in a
+# package, which fails outside the repository root.
+from effgrasp.config import CONF_DIR  # noqa: E402
+
+
+@hydra.main(config_path=CONF_DIR, config_name="synth", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Console entry ``effgrasp-synth`` (Hydra; the config is ``conf/synth.yaml``): parses and calls
+    :func:`generate_scenes`."""
+    gripper = Gripper.from_dict(OmegaConf.to_container(cfg.gripper)) if cfg.get("gripper") else None
+    directories = generate_scenes(cfg.out, int(cfg.scenes), res=int(cfg.res), seed=int(cfg.seed),
+                                  objects=str(cfg.objects), objects_per_scene=int(cfg.objects_per_scene),
+                                  shape=str(cfg.shape), renderer=str(cfg.renderer), validate=bool(cfg.validate),
+                                  n_centres=int(cfg.n_centres), n_angles=int(cfg.n_angles),
+                                  max_grasps=int(cfg.max_grasps), max_attempts=int(cfg.max_attempts),
+                                  camera_height=float(cfg.camera_height), view_width=float(cfg.view_width),
+                                  gripper=gripper, progress=bool(cfg.progress))
+    print(f"wrote {len(directories)} scenes to {cfg.out}")
+
+
+if __name__ == "__main__":
+    main()

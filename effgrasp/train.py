@@ -1,0 +1,127 @@
+"""``effgrasp-train``: fit on train, choose the checkpoint on val, test once with that checkpoint.
+
+    effgrasp-train data=cornell data.root=PATH model=effgrasp trainer.max_epochs=N
+
+`train(cfg)` is the plain function (tests call it with a composed config); `main` only parses.
+The run directory (``paths.output_dir``, i.e. ``hydra.run.dir``) receives ``checkpoints/``
+(best-on-val and ``last.ckpt``), the logger's files and ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from effgrasp.config import CONF_DIR, count_parameters, git_commit, task_overrides, to_plain, write_json
+
+log = logging.getLogger("effgrasp.train")
+
+
+def build_callbacks(cfg: DictConfig | None) -> list[L.Callback]:
+    """Instantiate every entry of the ``callbacks`` group (a dict of configs)."""
+    if not cfg:
+        return []
+    return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
+
+
+def build_loggers(cfg: DictConfig | None) -> list:
+    """Instantiate every entry of the ``logger`` group; [] disables logging."""
+    if not cfg:
+        return []
+    return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
+
+
+def resolve_resume(ckpt_path: str | None, output_dir: Path) -> str | None:
+    """``"last"`` → ``<output_dir>/checkpoints/last.ckpt`` (None when it does not exist yet)."""
+    if ckpt_path in (None, "", "null"):
+        return None
+    if ckpt_path == "last":
+        last = output_dir / "checkpoints" / "last.ckpt"
+        if last.is_file():
+            return str(last)
+        log.warning("ckpt_path=last but %s does not exist: starting a fresh run", last)
+        return None
+    if not Path(ckpt_path).is_file():
+        raise FileNotFoundError(f"ckpt_path={ckpt_path}: no such checkpoint file")
+    return str(ckpt_path)
+
+
+def stage_figures(results: list[dict], stage: str) -> dict[str, float]:
+    """``[{"val/acc": …, "val/acc_topk": …, "val/loss": …}]`` → ``{"acc": …, "acc_topk": …, "loss": …}``."""
+    merged: dict[str, float] = {}
+    for row in results:
+        merged.update(row)
+    prefix = f"{stage}/"
+    wanted = ("acc", "acc_topk", "loss")
+    return {key: float(merged[prefix + key]) for key in wanted if prefix + key in merged}
+
+
+def run_info(cfg: DictConfig) -> dict[str, Any]:
+    """The plain-data description of a run that checkpoints carry (see `effgrasp.config.load_checkpoint`)."""
+    data = to_plain(cfg.data)
+    data.pop("_target_", None)
+    return {
+        "model": to_plain(cfg.model),
+        "representation": to_plain(cfg.representation),
+        "data": data,
+        "module": {k: v for k, v in to_plain(cfg.module).items() if k not in ("_target_", "optimizer", "scheduler")},
+    }
+
+
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Fit, select on val, test once; write and return the run's ``metrics.json`` payload."""
+    started = time.time()
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    L.seed_everything(cfg.seed, workers=True)
+
+    representation = instantiate(cfg.representation)
+    datamodule = instantiate(cfg.data, representation=representation)
+    net = instantiate(cfg.model)
+    module = instantiate(cfg.module, net=net)
+    module.run_info = run_info(cfg)
+
+    callbacks = build_callbacks(cfg.get("callbacks"))
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=build_loggers(cfg.get("logger")) or False)
+
+    trainer.fit(module, datamodule=datamodule, ckpt_path=resolve_resume(cfg.get("ckpt_path"), output_dir))
+
+    checkpoint = trainer.checkpoint_callback
+    selected = checkpoint.best_model_path if checkpoint is not None and checkpoint.best_model_path else None
+    if selected is None:
+        log.warning("no val-selected checkpoint (validation did not run): evaluating the last weights")
+    ckpt = selected or None
+    val = stage_figures(trainer.validate(module, datamodule=datamodule, ckpt_path=ckpt, verbose=False), "val")
+    metrics: dict[str, Any] = {"val": val}
+    if cfg.get("test", True):
+        metrics["test"] = stage_figures(trainer.test(module, datamodule=datamodule, ckpt_path=ckpt,
+                                                     verbose=False), "test")
+    metrics.update(
+        n=datamodule.split_sizes(),
+        params=count_parameters(net),
+        checkpoint=selected,
+        overrides=task_overrides(),
+        commit=git_commit(),
+        seconds=round(time.time() - started, 2),
+    )
+    if trainer.is_global_zero:
+        write_json(output_dir / "metrics.json", metrics)
+        log.info("metrics written to %s: val %s test %s", output_dir / "metrics.json", val, metrics.get("test"))
+    return metrics
+
+
+@hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float | None:
+    """Console entry point; returns val top-1 so that Hydra sweepers can optimise it."""
+    return train(cfg)["val"].get("acc")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,269 @@
+"""Encoders (Gaussian GGR and GG-CNN rectangle) and the batched decoder, against independent numpy/scipy
+computations of the same definitions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from effgrasp.geometry import angle_difference, grasps_to_polygons
+from effgrasp.representation import (
+    GaussianEncoder,
+    RectangleEncoder,
+    decode,
+    encode_gaussian,
+    encode_rectangle,
+)
+
+SHAPE = (120, 140)
+
+
+def _polys(*grasps: tuple[float, float, float, float, float]) -> torch.Tensor:
+    return grasps_to_polygons(torch.tensor(grasps, dtype=torch.float64))
+
+
+def _frame(
+    grasp: tuple[float, float, float, float, float], shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) of every pixel centre (x = column, y = row) in the grasp's frame, written out with numpy."""
+    cx, cy, a, _, _ = grasp
+    ys, xs = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    dx, dy = xs - cx, ys - cy
+    u = dx * math.cos(a) + dy * (-math.sin(a))  # e_u = (cos a, -sin a)
+    v = dx * math.sin(a) + dy * math.cos(a)  # e_v = (sin a, cos a)
+    return u, v
+
+
+def _reference_gaussian(grasp, shape, T, sigma) -> np.ndarray:
+    _, _, _, length, jaw = grasp
+    u, v = _frame(grasp, shape)
+    sx, sy = (T, T) if sigma == "pixels" else (length / T, jaw / T)
+    q = np.exp(-(u**2) / (2 * sx**2) - v**2 / (2 * sy**2))
+    inside = (np.abs(u) <= length / 2 + 1e-6) & (np.abs(v) <= jaw / 2 + 1e-6)
+    return np.where(inside, q, 0.0)
+
+
+def _maps_batch(*maps: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {key: torch.stack([m[key] for m in maps])[:, None] for key in ("q", "cos", "sin", "width")}
+
+
+ENCODERS = [
+    pytest.param(GaussianEncoder(T=16, sigma="pixels"), id="gaussian-pixels"),
+    pytest.param(GaussianEncoder(T=4, sigma="relative"), id="gaussian-relative"),
+    pytest.param(RectangleEncoder(), id="rectangle"),
+]
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+@pytest.mark.parametrize(
+    "grasp",
+    [
+        (70.0, 60.0, 0.0, 60.0, 30.0),
+        (63.4, 51.7, 0.7, 45.0, 22.0),
+        (80.0, 55.0, -1.3, 80.0, 40.0),
+        (50.0, 70.0, 1.55, 36.0, 18.0),
+    ],
+)
+@pytest.mark.parametrize("smooth_sigma", [0.0, 2.0])
+def test_encode_decode_round_trip(encoder, grasp, smooth_sigma: float) -> None:
+    maps = encoder(_polys(grasp), SHAPE)
+    assert set(maps) == {"q", "cos", "sin", "width"}
+    assert all(m.shape == SHAPE and m.dtype == torch.float32 for m in maps.values())
+    out = decode(_maps_batch(maps), k=3, smooth_sigma=smooth_sigma)
+    assert out.shape == (1, 3, 6)
+    row = out[0, 0]
+    assert math.hypot(row[0] - grasp[0], row[1] - grasp[1]) <= 1.0
+    assert math.degrees(angle_difference(row[2], torch.tensor(grasp[2])).item()) <= 1.0
+    assert abs(row[3].item() - grasp[3]) <= 1.0
+    assert row[4].item() == pytest.approx(row[3].item() * 0.5)
+    assert (out[0, 1:] == 0).all()  # one grasp in, one grasp out (no duplicate peaks on the plateau)
+
+
+@pytest.mark.parametrize(
+    "sigma,T", [("pixels", 16.0), ("pixels", 4.0), ("relative", 4.0), ("relative", 16.0)]
+)
+def test_gaussian_q_follows_the_formula(sigma: str, T: float) -> None:
+    grasp = (70.0, 60.0, 0.4, 70.0, 34.0)
+    q = encode_gaussian(_polys(grasp), SHAPE, T=T, sigma=sigma)["q"].numpy()
+    ref = _reference_gaussian(grasp, SHAPE, T, sigma)
+    np.testing.assert_allclose(q, ref, atol=1e-5)
+    assert q[60, 70] == 1.0 and q.max() == 1.0
+    # a few chosen offsets by hand: 10 px along the opening, 5 px along the jaw
+    u, v = _frame(grasp, SHAPE)
+    for row, col in ((60, 80), (65, 72), (55, 66)):
+        sx, sy = (T, T) if sigma == "pixels" else (70.0 / T, 34.0 / T)
+        expected = math.exp(-(u[row, col] ** 2) / (2 * sx**2) - v[row, col] ** 2 / (2 * sy**2))
+        assert q[row, col] == pytest.approx(expected, abs=1e-6)
+    assert q[60, 110] == 0.0  # outside the rectangle (u > L / 2)
+
+
+def test_maps_hold_angle_and_width() -> None:
+    grasp = (70.0, 60.0, 0.4, 90.0, 34.0)
+    maps = encode_gaussian(_polys(grasp), SHAPE, max_width_px=120.0)
+    on = maps["q"] > 0
+    torch.testing.assert_close(maps["cos"][on], torch.full_like(maps["cos"][on], math.cos(0.8)))
+    torch.testing.assert_close(maps["sin"][on], torch.full_like(maps["sin"][on], math.sin(0.8)))
+    torch.testing.assert_close(maps["width"][on], torch.full_like(maps["width"][on], 90.0 / 120.0))
+    for key in ("cos", "sin", "width"):
+        assert (maps[key][~on] == 0).all()
+    wide = encode_gaussian(_polys((70.0, 60.0, 0.0, 100.0, 20.0)), SHAPE, max_width_px=50.0)["width"]
+    assert wide.max().item() == 1.0  # clipped
+
+
+@pytest.mark.parametrize("sigma", ["pixels", "relative"])
+def test_overlap_takes_maximum_and_owner_writes_angle(sigma: str) -> None:
+    a = (60.0, 60.0, 0.0, 80.0, 30.0)
+    b = (68.0, 57.0, 1.2, 70.0, 24.0)
+    maps = encode_gaussian(_polys(a, b), SHAPE, T=8.0 if sigma == "pixels" else 4.0, sigma=sigma)
+    T = 8.0 if sigma == "pixels" else 4.0
+    qa, qb = _reference_gaussian(a, SHAPE, T, sigma), _reference_gaussian(b, SHAPE, T, sigma)
+    np.testing.assert_allclose(maps["q"].numpy(), np.maximum(qa, qb), atol=1e-5)
+    clear = np.abs(qa - qb) > 1e-4  # pixels where the owner is unambiguous
+    owner_b = (qb > qa) & clear
+    owner_a = (qa > qb) & clear
+    assert owner_a.sum() > 50 and owner_b.sum() > 50 and ((qa > 0) & (qb > 0)).sum() > 50
+    np.testing.assert_allclose(maps["cos"].numpy()[owner_a], math.cos(2 * a[2]), atol=1e-6)
+    np.testing.assert_allclose(maps["cos"].numpy()[owner_b], math.cos(2 * b[2]), atol=1e-6)
+    np.testing.assert_allclose(maps["sin"].numpy()[owner_b], math.sin(2 * b[2]), atol=1e-6)
+    np.testing.assert_allclose(maps["width"].numpy()[owner_a], a[3] / 150.0, atol=1e-6)
+    np.testing.assert_allclose(maps["width"].numpy()[owner_b], b[3] / 150.0, atol=1e-6)
+
+
+def test_rectangle_encoder_central_third_and_last_wins() -> None:
+    a = (60.0, 60.0, 0.3, 90.0, 30.0)
+    b = (64.0, 62.0, -0.9, 60.0, 40.0)
+    maps = encode_rectangle(_polys(a, b), SHAPE)
+    masks = []
+    for g in (a, b):
+        u, v = _frame(g, SHAPE)
+        masks.append((np.abs(u) <= g[3] / 6 + 1e-6) & (np.abs(v) <= g[4] / 2 + 1e-6))
+    np.testing.assert_array_equal(maps["q"].numpy(), (masks[0] | masks[1]).astype(np.float32))
+    both = masks[0] & masks[1]
+    assert both.sum() > 20
+    np.testing.assert_allclose(maps["cos"].numpy()[both], math.cos(2 * b[2]), atol=1e-6)  # the last one wins
+    only_a = masks[0] & ~masks[1]
+    np.testing.assert_allclose(maps["sin"].numpy()[only_a], math.sin(2 * a[2]), atol=1e-6)
+
+
+def test_empty_numpy_and_nan_inputs() -> None:
+    for encoder in (GaussianEncoder(), RectangleEncoder()):
+        empty = encoder(np.zeros((0, 4, 2), dtype=np.float32), SHAPE)
+        assert all((m == 0).all() and m.shape == SHAPE for m in empty.values())
+        poly = _polys((70.0, 60.0, 0.2, 50.0, 20.0)).numpy().astype(np.float32)
+        nan_poly = poly.copy()
+        nan_poly[0, 2] = np.nan
+        with_nan = encoder(np.concatenate([poly, nan_poly]), SHAPE)
+        alone = encoder(poly, SHAPE)
+        for key in alone:
+            torch.testing.assert_close(with_nan[key], alone[key])
+        off_image = encoder(poly + 1000.0, SHAPE)
+        assert all((m == 0).all() for m in off_image.values())
+    assert "T=16" in repr(GaussianEncoder()) and "max_width_px" in repr(RectangleEncoder())
+    with pytest.raises(ValueError):
+        GaussianEncoder(sigma="inches")
+
+
+def test_grasp_crossing_the_border_is_clipped() -> None:
+    grasp = (3.0, 4.0, 0.5, 60.0, 30.0)
+    q = encode_gaussian(_polys(grasp), SHAPE, T=10.0)["q"].numpy()
+    np.testing.assert_allclose(q, _reference_gaussian(grasp, SHAPE, 10.0, "pixels"), atol=1e-5)
+
+
+def test_decode_batch_topk_order_and_padding() -> None:
+    images = [
+        [(30.0, 30.0, 0.1, 40.0, 20.0), (100.0, 80.0, -0.6, 50.0, 24.0)],
+        [(90.0, 40.0, 1.0, 30.0, 16.0)],
+        [],
+    ]
+    maps = []
+    for grasps in images:
+        m = encode_gaussian(_polys(*grasps) if grasps else torch.zeros(0, 4, 2), SHAPE, T=8.0)
+        maps.append(m)
+    maps[0]["q"][60:, :] *= 0.6  # the second grasp of image 0 has the lower score
+    out = decode(_maps_batch(*maps), k=3, smooth_sigma=0.0)
+    assert out.shape == (3, 3, 6)
+    np.testing.assert_allclose(out[0, 0, :2].numpy(), [30.0, 30.0])
+    np.testing.assert_allclose(out[0, 1, :2].numpy(), [100.0, 80.0])
+    assert out[0, 0, 5] == pytest.approx(1.0) and out[0, 1, 5] == pytest.approx(0.6)
+    assert out[0, 1, 2].item() == pytest.approx(-0.6, abs=1e-5)
+    assert (out[0, 2] == 0).all()
+    np.testing.assert_allclose(out[1, 0, :3].numpy(), [90.0, 40.0, 1.0], atol=1e-5)
+    assert out[1, 0, 3].item() == pytest.approx(30.0, abs=1e-4)
+    assert (out[1, 1:] == 0).all()
+    assert (out[2] == 0).all()  # no peak above the threshold
+    assert (out[:, :-1, 5] >= out[:, 1:, 5]).all()  # sorted by score
+
+
+def test_decode_min_distance_and_threshold() -> None:
+    q = torch.zeros(1, 1, 60, 60)
+    q[0, 0, 20, 20] = 0.9
+    q[0, 0, 20, 26] = 0.8  # within min_distance=10 of a higher peak: suppressed
+    q[0, 0, 45, 45] = 0.7
+    q[0, 0, 5, 50] = 0.05  # below threshold
+    maps = {"q": q, "cos": torch.ones_like(q), "sin": torch.zeros_like(q), "width": torch.full_like(q, 0.2)}
+    out = decode(maps, k=4, min_distance=10, threshold=0.1, smooth_sigma=0.0)
+    np.testing.assert_allclose(out[0, :2, :2].numpy(), [[20.0, 20.0], [45.0, 45.0]])
+    assert (out[0, 2:] == 0).all()
+    out = decode(maps, k=4, min_distance=3, threshold=0.01, smooth_sigma=0.0)
+    np.testing.assert_allclose(out[0, :, :2].numpy(), [[20, 20], [26, 20], [45, 45], [50, 5]])
+    np.testing.assert_allclose(out[0, :, 3].numpy(), 30.0, rtol=1e-6)
+
+
+def test_decode_smoothing_matches_scipy() -> None:
+    gen = torch.Generator().manual_seed(0)
+    raw = {key: torch.rand(2, 1, 64, 80, generator=gen) for key in ("q", "cos", "sin", "width")}
+    raw["cos"] = raw["cos"] * 2 - 1
+    raw["sin"] = raw["sin"] * 2 - 1
+    out = decode(raw, k=5, min_distance=6, threshold=0.0, smooth_sigma=2.5, max_width_px=100.0, jaw_ratio=0.3)
+    smooth = {
+        key: ndimage.gaussian_filter(
+            val.numpy()[:, 0].astype(np.float64), sigma=(0, 2.5, 2.5), mode="mirror", truncate=4.0
+        )
+        for key, val in raw.items()
+    }
+    for b in range(2):
+        rows = out[b].numpy()
+        assert (rows[:, 5] > 0).all()
+        xs, ys = rows[:, 0].astype(int), rows[:, 1].astype(int)
+        np.testing.assert_allclose(rows[:, 5], smooth["q"][b, ys, xs], atol=1e-5)
+        angle = 0.5 * np.arctan2(smooth["sin"][b, ys, xs], smooth["cos"][b, ys, xs])
+        np.testing.assert_allclose(
+            angle_difference(torch.from_numpy(rows[:, 2]).double(), torch.from_numpy(angle)).numpy(),
+            0,
+            atol=1e-4,
+        )
+        np.testing.assert_allclose(rows[:, 3], smooth["width"][b, ys, xs] * 100.0, atol=1e-3)
+        np.testing.assert_allclose(rows[:, 4], rows[:, 3] * 0.3, rtol=1e-6)
+        # each is a local maximum of the smoothed q in its window (up to the 1e-3 tie-break weight)
+        local_max = ndimage.maximum_filter(smooth["q"][b], size=13, mode="constant", cval=-np.inf)
+        assert (smooth["q"][b, ys, xs] >= local_max[ys, xs] - 2e-3).all()
+        # and no two chosen peaks lie within min_distance of each other
+        d = np.maximum(np.abs(xs[:, None] - xs[None]), np.abs(ys[:, None] - ys[None]))
+        assert (d[~np.eye(5, dtype=bool)] > 6).all()
+
+
+def test_decode_isolated_peaks_match_maximum_filter() -> None:
+    """Distinct smooth peaks: the decoder finds exactly the scipy maximum-filter peaks, in score order."""
+    rng = np.random.default_rng(1)
+    grasps = [(float(x), float(y), 0.0, 30.0, 30.0) for x, y in rng.uniform(5, 115, (12, 2)).round()]
+    maps = encode_gaussian(_polys(*grasps), (120, 120), T=6.0)
+    q = maps["q"].numpy() * np.linspace(0.5, 1.0, 120)[None, :]  # distinct heights
+    maps["q"] = torch.from_numpy(q.astype(np.float32))
+    out = decode(_maps_batch(maps), k=20, min_distance=4, threshold=0.1, smooth_sigma=0.0)[0]
+    peak = (q == ndimage.maximum_filter(q, size=9, mode="constant", cval=-np.inf)) & (q >= 0.1)
+    ys, xs = np.nonzero(peak)
+    order = np.argsort(-q[ys, xs], kind="stable")
+    found = out[out[:, 5] > 0]
+    np.testing.assert_array_equal(
+        found[:, :2].numpy(), np.stack([xs[order], ys[order]], 1).astype(np.float32)
+    )
+
+
+def test_decode_runs_without_grad() -> None:
+    q = torch.rand(1, 1, 32, 32, requires_grad=True)
+    maps = {"q": q, "cos": q * 0 + 1, "sin": q * 0, "width": q * 0 + 0.1}
+    assert not decode(maps).requires_grad

@@ -1,0 +1,97 @@
+"""Simulated grasp trials (effgrasp.sim) discriminate good grasps from bad ones on known geometry."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pybullet
+import pytest
+
+from effgrasp.pybullet_scene import Camera, Gripper, connect, load_scene
+from effgrasp.sim import grasp_trial, grasp_trials
+from effgrasp.synth import generate_scenes, grasps_from_jacquard_lines, write_scene
+
+HALF = (0.075, 0.015, 0.02)  # a 15 cm × 3 cm × 4 cm box: too long to span, easy to grasp across
+
+
+def _box_scene(root: Path, name: str, yaw: float, position: tuple[float, float]) -> Path:
+    client, _ = connect()
+    record = dict(kind="box", object_id=-1, half_extents=list(HALF), mass=0.1,
+                  position=[position[0], position[1], HALF[2] + 1e-4],
+                  orientation=list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw])), rgba=[0.2, 0.6, 0.2, 1.0])
+    try:
+        directory = write_scene(client, root, name, [record], Camera(), Gripper(), np.random.default_rng(0))
+    finally:
+        pybullet.disconnect(client)
+    assert directory is not None
+    return directory
+
+
+def _pixel(camera: Camera, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Image pixel (u, v) of world point (x, y, z) and the image pixels per metre at that height."""
+    scale = camera.fx / (camera.eye[2] - z)
+    return camera.cx + (x - camera.eye[0]) * scale, camera.cy - (y - camera.eye[1]) * scale, scale
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Camera]:
+    directory = _box_scene(tmp_path_factory.mktemp("sim"), "box", 0.0, (0.02, -0.03))
+    return directory, Camera.from_dict(load_scene(directory)["camera"])
+
+
+def test_good_grasp_across_box_succeeds(box: tuple[Path, Camera]) -> None:
+    directory, camera = box
+    u, v, scale = _pixel(camera, 0.02, -0.03, 2 * HALF[2])
+    # long axis along world x = image x, so across is the image vertical: effgrasp angle π/2 (toward image up)
+    assert grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale))
+    assert grasp_trial(directory, (u, v, -math.pi / 2, 0.05 * scale))  # same grasp modulo π, no jaw given
+
+
+def test_grasp_in_empty_space_fails(box: tuple[Path, Camera]) -> None:
+    directory, camera = box
+    u, v, scale = _pixel(camera, -0.12, 0.10, 0.0)
+    assert not grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale))
+
+
+def test_grasp_along_too_long_box_fails(box: tuple[Path, Camera]) -> None:
+    directory, camera = box
+    u, v, scale = _pixel(camera, 0.02, -0.03, 2 * HALF[2])
+    assert not grasp_trial(directory, (u, v, 0.0, 0.085 * scale, 0.02 * scale))
+
+
+def test_grasp_trials_batch_equals_single_and_repeats(box: tuple[Path, Camera]) -> None:
+    directory, camera = box
+    u, v, scale = _pixel(camera, 0.02, -0.03, 2 * HALF[2])
+    grasps = np.array([[u, v, math.pi / 2, 0.05 * scale, 0.02 * scale],
+                       [u + 90, v, math.pi / 2, 0.05 * scale, 0.02 * scale],
+                       [u, v, 0.0, 0.085 * scale, 0.02 * scale]])
+    expected = [True, False, False]
+    assert grasp_trials(directory, grasps) == expected
+    assert grasp_trials(load_scene(directory / "scene.json"), grasps) == expected
+    assert [grasp_trial(directory, g) for g in grasps] == expected
+
+
+def test_rotated_box_follows_angle_convention(tmp_path: Path) -> None:
+    """A box turned by yaw ψ (counter-clockwise seen from above = toward image up) is grasped across at
+    angle ψ + π/2 and not at ψ."""
+    yaw = 0.6
+    directory = _box_scene(tmp_path, "turned", yaw, (-0.01, 0.02))
+    camera = Camera.from_dict(load_scene(directory)["camera"])
+    u, v, scale = _pixel(camera, -0.01, 0.02, 2 * HALF[2])
+    assert grasp_trial(directory, (u, v, yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale))
+    assert not grasp_trial(directory, (u, v, yaw, 0.085 * scale, 0.02 * scale))
+    # the mirrored angle (the opposite sign convention) puts the fingers on the box
+    assert not grasp_trial(directory, (u, v, -yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale))
+
+
+def test_labelled_positives_mostly_succeed(tmp_path: Path) -> None:
+    """The analytic labels of random objects agree with the simulator on most sampled positives."""
+    directories = generate_scenes(tmp_path, 3, seed=21, objects="test", progress=False)
+    rng = np.random.default_rng(0)
+    outcomes = []
+    for directory in directories:
+        grasps = grasps_from_jacquard_lines((directory / f"0_{directory.name}_grasps.txt").read_text())
+        outcomes += grasp_trials(directory, grasps[rng.choice(len(grasps), size=8, replace=False)])
+    assert np.mean(outcomes) >= 0.8

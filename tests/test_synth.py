@@ -1,0 +1,225 @@
+"""The pybullet synthetic dataset (effgrasp.synth): on-disk format, label sanity, determinism, families."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet
+import pytest
+import tifffile
+
+from effgrasp.pybullet_scene import Camera, Gripper, connect
+from effgrasp.synth import (
+    generate_scenes,
+    grasps_from_jacquard_lines,
+    jacquard_lines,
+    object_family,
+    write_scene,
+)
+
+FILES = ("RGB.png", "perfect_depth.tiff", "mask.png", "grasps.txt")
+
+
+@pytest.fixture(scope="module")
+def five_scenes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return generate_scenes(tmp_path_factory.mktemp("synth"), 5, res=300, seed=3, objects="train", progress=False)
+
+
+def _reader_grasps(scene_dir: Path) -> np.ndarray:
+    """Grasps of a scene decoded the way JacquardDataset decodes Jacquard lines: polygons (N, 4, 2)."""
+    from effgrasp.data.jacquard import jacquard_polygons
+    from effgrasp.data.labels import read_jacquard_grasps
+
+    rows, dropped = read_jacquard_grasps(scene_dir / f"0_{scene_dir.name}_grasps.txt")
+    assert dropped == 0
+    return jacquard_polygons(rows)
+
+
+def test_five_scenes_jacquard_format(five_scenes: list[Path]) -> None:
+    assert len(five_scenes) == 5 and len({d.name for d in five_scenes}) == 5
+    for directory in five_scenes:
+        prefix = directory / f"0_{directory.name}_"
+        for name in FILES:
+            assert Path(f"{prefix}{name}").is_file(), name
+        rgb = cv2.imread(f"{prefix}RGB.png", cv2.IMREAD_UNCHANGED)
+        assert rgb.shape == (300, 300, 3) and rgb.dtype == np.uint8
+        with tifffile.TiffFile(f"{prefix}perfect_depth.tiff") as tif:
+            assert tif.pages[0].compression == tifffile.COMPRESSION.ADOBE_DEFLATE
+            depth = tif.asarray()
+        assert depth.dtype == np.float32 and depth.shape == (300, 300)
+        scene = json.loads((directory / "scene.json").read_text())
+        camera = Camera.from_dict(scene["camera"])
+        # the background is the plane, seen at the camera height
+        assert abs(float(np.median(depth)) - camera.eye[2]) < 1e-3
+        mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_UNCHANGED)
+        assert mask.dtype == np.uint8 and set(np.unique(mask)) == {0, 255}
+        # objects are nearer than the plane exactly where the mask says so
+        assert (depth[mask == 255] < camera.eye[2] - 1e-3).mean() > 0.95
+        grasps = grasps_from_jacquard_lines(Path(f"{prefix}grasps.txt").read_text())
+        assert len(grasps) >= 10
+        assert scene["n_grasps"] == len(grasps)
+        for record in scene["objects"]:
+            assert record["kind"] == "urdf" and record["urdf"].startswith("random_urdfs/")
+            assert len(record["position"]) == 3 and len(record["orientation"]) == 4
+        for key in ("fx", "fy", "cx", "cy", "width", "height", "near", "far", "eye", "target", "up",
+                    "view_matrix"):
+            assert key in scene["camera"]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("effgrasp.data.jacquard") is None, reason="no JacquardDataset")
+def test_five_scenes_read_by_jacquard_dataset(five_scenes: list[Path]) -> None:
+    from effgrasp.data.jacquard import JacquardDataset
+
+    root = five_scenes[0].parent
+    dataset = JacquardDataset(root, output_size=300, modality="rgbd", depth="perfect", cache=None)
+    assert len(dataset) == 5
+    item = dataset[0]
+    assert item["image"].shape == (4, 300, 300)
+    for key in ("q", "cos", "sin", "width"):
+        assert item[key].shape == (1, 300, 300)
+    # the reader's polygons equal the ones decoded from the file (the whole 300² image is kept)
+    expected = _reader_grasps(five_scenes[0])
+    assert np.allclose(np.asarray(item["polygons"]), expected, atol=1e-3)
+
+
+def test_grasp_centres_on_mask_and_fingers_free(five_scenes: list[Path]) -> None:
+    """Independent of the labeller (image space, no height map): centres lie on the mask, and at the two
+    finger positions (2 px beyond the opening, along the reader's opening direction p0→p1) the surface lies
+    below the fingertips (finger_depth under the surface at the centre, at least min_height)."""
+    for directory in five_scenes:
+        prefix = directory / f"0_{directory.name}_"
+        mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
+        depth = tifffile.imread(f"{prefix}perfect_depth.tiff")
+        scene = json.loads((directory / "scene.json").read_text())
+        gripper, eye_z = Gripper.from_dict(scene["gripper"]), scene["camera"]["eye"][2]
+        polygons = _reader_grasps(directory)
+        centres = polygons.mean(axis=1)
+        ends = [(polygons[:, 0] + polygons[:, 3]) / 2, (polygons[:, 1] + polygons[:, 2]) / 2]
+        direction = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0], axis=1, keepdims=True)
+
+        def pick(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+            col = np.clip(np.rint(points[:, 0]).astype(int), 0, 299)
+            row = np.clip(np.rint(points[:, 1]).astype(int), 0, 299)
+            return image[row, col]
+
+        assert pick(mask, centres).mean() > 0.95
+        tip = np.maximum(eye_z - pick(depth, centres) - gripper.finger_depth, gripper.min_height)
+        for finger in (ends[0] - 2.0 * direction, ends[1] + 2.0 * direction):
+            assert (eye_z - pick(depth, finger) < tip + 0.003).mean() > 0.9
+
+
+def test_thin_bar_grasped_across_not_along(tmp_path: Path) -> None:
+    directories = generate_scenes(tmp_path, 3, seed=7, shape="bar", progress=False)
+    for directory in directories:
+        scene = json.loads((directory / "scene.json").read_text())
+        (bar,) = scene["objects"]
+        # long axis = the box's local x axis, in the world; image up = world +y, so the image-space angle of
+        # the long axis (effgrasp convention, from image x toward image up) is its world yaw
+        matrix = np.asarray(pybullet.getMatrixFromQuaternion(bar["orientation"])).reshape(3, 3)
+        axis = matrix[:, int(np.argmax(bar["half_extents"]))]
+        bar_angle = math.atan2(axis[1], axis[0])
+        polygons = _reader_grasps(directory)
+        opening = polygons[:, 1] - polygons[:, 0]
+        grasp_angle = np.arctan2(-opening[:, 1], opening[:, 0])  # image y points down
+        difference = np.abs((grasp_angle - bar_angle + np.pi / 2) % np.pi - np.pi / 2)
+        assert len(polygons) >= 5
+        # every grasp is nearer to across the bar than along it; most lie within the friction cone of across
+        assert np.degrees(difference).min() > 45.0, "a grasp runs along the bar"
+        assert np.median(np.degrees(difference)) > 70.0
+
+
+def test_jacquard_line_round_trip() -> None:
+    grasps = np.array([[10.5, 20.25, 0.3, 40.0, 15.0], [100.0, 5.0, -1.2, 33.0, 7.5]])
+    text = jacquard_lines(grasps)
+    assert text.splitlines()[0].split(";")[2] == f"{-math.degrees(0.3):.4f}"
+    assert np.allclose(grasps_from_jacquard_lines(text), grasps, atol=1e-4)
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes(tmp_path: Path) -> None:
+    generate_scenes(tmp_path / "a", 2, seed=11, progress=False)
+    generate_scenes(tmp_path / "b", 2, seed=11, progress=False)
+    generate_scenes(tmp_path / "c", 2, seed=12, progress=False)
+    first, second, other = _hashes(tmp_path / "a"), _hashes(tmp_path / "b"), _hashes(tmp_path / "c")
+    assert len(first) == 10 and first == second
+    assert set(first.values()).isdisjoint(other.values())
+
+
+def test_object_families_disjoint(tmp_path: Path) -> None:
+    train, test = set(object_family("train")), set(object_family("test"))
+    assert train.isdisjoint(test) and train | test == set(range(1000)) and len(test) == 200
+    used = {}
+    for family in ("train", "test"):
+        directories = generate_scenes(tmp_path / family, 3, seed=5, objects=family, objects_per_scene=2,
+                                      progress=False)
+        used[family] = {o["object_id"] for d in directories
+                        for o in json.loads((d / "scene.json").read_text())["objects"]}
+    assert used["train"] <= train and used["test"] <= test
+    with pytest.raises(ValueError):
+        object_family("val")
+
+
+def test_camera_convention_image_up_is_world_y(tmp_path: Path) -> None:
+    """A box placed at world (x, y) appears at column cx + x·s and row cy - y·s (s = fx / depth of its top)."""
+    client, _ = connect()
+    camera = Camera()
+    half = [0.01, 0.01, 0.01]
+    record = dict(kind="box", object_id=-1, half_extents=half, mass=0.1, position=[0.06, 0.04, 0.0101],
+                  orientation=[0.0, 0.0, 0.0, 1.0], rgba=[1, 0, 0, 1])
+    try:
+        directory = write_scene(client, tmp_path, "box", [record], camera, Gripper(), np.random.default_rng(0))
+    finally:
+        pybullet.disconnect(client)
+    assert directory is not None
+    mask = cv2.imread(str(directory / "0_box_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    rows, cols = np.nonzero(mask)
+    scale = camera.fx / (camera.eye[2] - 0.02)
+    assert abs(cols.mean() - (camera.cx + 0.06 * scale)) < 1.0
+    assert abs(rows.mean() - (camera.cy - 0.04 * scale)) < 1.0
+    assert abs((cols.max() - cols.min() + 1) - 0.02 * scale) <= 2.0
+
+
+def test_cli_writes_in_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from effgrasp.synth import main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["effgrasp-synth", "out=gen", "scenes=1", "seed=2", "objects=test",
+                                      "progress=false"])
+    main()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]
+    assert (tmp_path / "gen" / "test0002_00000" / "scene.json").is_file()
+
+
+def test_egl_renderer_matches_tiny_renderer(tmp_path: Path) -> None:
+    """``renderer="egl"`` renders the same scene as TinyRenderer (or falls back to it with a warning)."""
+    import warnings
+
+    from effgrasp.pybullet_scene import build_scene, load_scene, render
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        (directory,) = generate_scenes(tmp_path, 1, seed=4, renderer="egl", progress=False)
+    fell_back = any("EGL" in str(w.message) for w in caught)
+    scene = load_scene(directory)
+    client, _ = connect("tiny")
+    try:
+        build_scene(client, scene)
+        _, depth, segmentation = render(client, Camera.from_dict(scene["camera"]), "tiny")
+    finally:
+        pybullet.disconnect(client)
+    saved = tifffile.imread(str(directory / f"0_{directory.name}_perfect_depth.tiff"))
+    mask = cv2.imread(str(directory / f"0_{directory.name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    assert (np.abs(saved - depth) < 0.002).mean() > 0.99, f"fell back: {fell_back}"
+    assert (mask == (segmentation > 0)).mean() > 0.99
