@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import subprocess
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -103,3 +106,26 @@ def load_checkpoint(path: Path | str) -> tuple[nn.Module, dict[str, Any]]:
     net.load_state_dict(weights)
     net.eval()
     return net, run_info
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """Exception types that mean bad input (a file, a path, a value), not a bug in effgrasp."""
+    from effgrasp.data import DatasetError
+    from effgrasp.export import ExportError
+    from effgrasp.predict import InputError
+
+    return (DatasetError, CheckpointError, InputError, ExportError, FileNotFoundError)
+
+
+def run_entry_point(name: str, task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
+    """Run ``task(cfg)``; bad input ends the process with one line ``<name>: error: <message>`` and exit 2.
+
+    Set ``EFFGRASP_TRACEBACK=1`` to see the full traceback instead.
+    """
+    try:
+        return task(cfg)
+    except user_errors() as err:
+        if os.environ.get("EFFGRASP_TRACEBACK"):
+            raise
+        print(f"{name}: error: {err}", file=sys.stderr)
+        sys.exit(2)

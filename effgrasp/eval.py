@@ -22,7 +22,15 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from effgrasp.config import CONF_DIR, count_parameters, git_commit, load_checkpoint, task_overrides, write_json
+from effgrasp.config import (
+    CONF_DIR,
+    count_parameters,
+    git_commit,
+    load_checkpoint,
+    run_entry_point,
+    task_overrides,
+    write_json,
+)
 from effgrasp.module import GraspModule
 from effgrasp.train import build_loggers, stage_figures
 
@@ -120,7 +128,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 @hydra.main(config_path=CONF_DIR, config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
-    evaluate(cfg)
+    run_entry_point("effgrasp-eval", evaluate, cfg)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import torch
 from omegaconf import DictConfig
 from torch import nn
 
-from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels
+from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_entry_point
 
 log = logging.getLogger("effgrasp.export")
 
@@ -84,7 +84,7 @@ def export(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    export(cfg)
+    run_entry_point("effgrasp-export", export, cfg)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import tifffile
 import torch
 from omegaconf import DictConfig
 
-from effgrasp.config import CONF_DIR, load_checkpoint
+from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
 from effgrasp.data.transforms import SampleTransform
@@ -244,7 +244,7 @@ def predict(cfg: DictConfig) -> list[dict]:
 
 @hydra.main(config_path=CONF_DIR, config_name="predict", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    predict(cfg)
+    run_entry_point("effgrasp-predict", predict, cfg)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,15 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from effgrasp.config import CONF_DIR, count_parameters, git_commit, task_overrides, to_plain, write_json
+from effgrasp.config import (
+    CONF_DIR,
+    count_parameters,
+    git_commit,
+    run_entry_point,
+    task_overrides,
+    to_plain,
+    write_json,
+)
 
 log = logging.getLogger("effgrasp.train")
 
@@ -120,7 +128,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 @hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
     """Console entry point; returns val top-1 so that Hydra sweepers can optimise it."""
-    return train(cfg)["val"].get("acc")
+    return run_entry_point("effgrasp-train", train, cfg)["val"].get("acc")
 
 
 if __name__ == "__main__":

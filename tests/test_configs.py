@@ -5,10 +5,10 @@ from __future__ import annotations
 import lightning as L
 import pytest
 import torch
+from compose import CONF_DIR, compose_config
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from compose import CONF_DIR, compose_config
 from effgrasp.config import modality_channels
 
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import tifffile
 import torch
+from compose import compose_config
 from omegaconf import OmegaConf
 
-from compose import compose_config
 from effgrasp.config import load_checkpoint
 from effgrasp.eval import evaluate
 from effgrasp.export import export

@@ -13,6 +13,7 @@ from effgrasp.models.blocks import (
     ReceptiveFieldBlock,
     ResidualBlock,
     scale_channels,
+    split_heads,
 )
 from effgrasp.models.effgrasp import EffGraspNet, count_parameters, effgrasp_lite
 
@@ -150,8 +151,21 @@ def test_switched_off_branches_are_identity() -> None:
     assert isinstance(net.fusion_half.attention, MultiDimensionalAttention)
     assert isinstance(net.dropout, nn.Identity)
     assert isinstance(EffGraspNet(dropout=0.1).dropout, nn.Dropout)
-    assert isinstance(GRConvNet(dropout=0.0).q_dropout, nn.Identity)
-    assert isinstance(GRConvNet(dropout=0.2).q_dropout, nn.Dropout)
+    assert isinstance(GRConvNet(dropout=0.0).dropout, nn.Identity)
+    assert isinstance(GRConvNet(dropout=0.2).dropout, nn.Dropout)
+
+
+def test_merged_heads_equal_four_separate_head_convs() -> None:
+    """The one 4-channel head conv gives what four 1-channel convs with the same weights give."""
+    torch.manual_seed(0)
+    for net, features in ((EffGraspNet(width=0.25), 8), (GRConvNet(channel_size=8), 8), (GGCNN2(), 16)):
+        heads = net.heads
+        x = torch.randn(2, heads.in_channels, 10, 10)
+        out = split_heads(heads(x))
+        assert heads.out_channels == 4 and heads.in_channels == features
+        for i, key in enumerate(MAP_KEYS):
+            expected = F.conv2d(x, heads.weight[i : i + 1], heads.bias[i : i + 1], padding=heads.padding)
+            torch.testing.assert_close(out[key], expected)
 
 
 def test_pixel_shuffle_inputs_are_multiples_of_4_at_any_width() -> None:

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from effgrasp.models.blocks import check_divisible_by_4
+from effgrasp.models.blocks import check_divisible_by_4, split_heads
 
 
 def _xavier_init(model: nn.Module) -> None:
@@ -61,22 +61,13 @@ class GGCNN2(nn.Module):
             nn.ReLU(inplace=True),
         )
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
-        self.q_head = nn.Conv2d(16, 1, 1)
-        self.cos_head = nn.Conv2d(16, 1, 1)
-        self.sin_head = nn.Conv2d(16, 1, 1)
-        self.width_head = nn.Conv2d(16, 1, 1)
+        self.heads = nn.Conv2d(16, 4, 1)  # the four 1×1 heads as one conv (see ``split_heads``)
         _xavier_init(self)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x: (B, in_channels, H, W), H and W divisible by 4 -> dict of four (B, 1, H, W) maps."""
         check_divisible_by_4(x)
-        features = self.dropout(self.features(x))
-        return {
-            "q": self.q_head(features),
-            "cos": self.cos_head(features),
-            "sin": self.sin_head(features),
-            "width": self.width_head(features),
-        }
+        return split_heads(self.heads(self.dropout(self.features(x))))
 
 
 class GRResidualBlock(nn.Module):
@@ -108,8 +99,9 @@ class GRConvNet(nn.Module):
         heads: 4 × conv 2×2 (c -> 1) -> H, for q, cos 2θ, sin 2θ, width
 
     The published arithmetic already returns H × W for H, W divisible by 4 (300 -> 75 -> 151 -> 301 ->
-    300), so no padding or cropping is needed. ``dropout`` > 0 puts ``nn.Dropout(p)`` before each head
-    (the published ``dropout=True, prob=p``).
+    300), so no padding or cropping is needed. ``dropout`` > 0 puts ``nn.Dropout(p)`` before the heads
+    (the published ``dropout=True, prob=p``, except that the published net draws one mask per head and
+    this one a single mask shared by the four heads, which run as one conv).
     """
 
     def __init__(self, in_channels: int = 4, channel_size: int = 32, dropout: float = 0.0) -> None:
@@ -127,14 +119,8 @@ class GRConvNet(nn.Module):
         self.conv5 = nn.ConvTranspose2d(2 * c, c, 4, stride=2, padding=2, output_padding=1)
         self.bn5 = nn.BatchNorm2d(c)
         self.conv6 = nn.ConvTranspose2d(c, c, 9, stride=1, padding=4)
-        self.q_head = nn.Conv2d(c, 1, 2)
-        self.cos_head = nn.Conv2d(c, 1, 2)
-        self.sin_head = nn.Conv2d(c, 1, 2)
-        self.width_head = nn.Conv2d(c, 1, 2)
-        self.q_dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
-        self.cos_dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
-        self.sin_dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
-        self.width_dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.heads = nn.Conv2d(c, 4, 2)  # the four 2×2 heads as one conv (see ``split_heads``)
         _xavier_init(self)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -146,10 +132,4 @@ class GRConvNet(nn.Module):
         x = self.residuals(x)
         x = F.relu(self.bn4(self.conv4(x)))
         x = F.relu(self.bn5(self.conv5(x)))
-        x = self.conv6(x)
-        return {
-            "q": self.q_head(self.q_dropout(x)),
-            "cos": self.cos_head(self.cos_dropout(x)),
-            "sin": self.sin_head(self.sin_dropout(x)),
-            "width": self.width_head(self.width_dropout(x)),
-        }
+        return split_heads(self.heads(self.dropout(self.conv6(x))))

@@ -34,6 +34,16 @@ def check_divisible_by_4(x: torch.Tensor) -> None:
         raise ValueError(f"input H and W must be divisible by 4, got {tuple(x.shape[-2:])}")
 
 
+def split_heads(maps: torch.Tensor) -> dict[str, torch.Tensor]:
+    """(B, 4, H, W) output of the merged head conv -> dict(q, cos, sin, width) of (B, 1, H, W) views.
+
+    Four 1-output-channel convs and one 4-output-channel conv hold the same parameters and compute the
+    same maps; the merged one is several times faster on the CPU (oneDNN vectorises over output
+    channels), so EffGraspNet, GR-ConvNet and GG-CNN2 all store their heads that way.
+    """
+    return {"q": maps[:, 0:1], "cos": maps[:, 1:2], "sin": maps[:, 2:3], "width": maps[:, 3:4]}
+
+
 class ConvBNReLU(nn.Sequential):
     """Conv2d (no bias) + BatchNorm2d + optional ReLU: (B, C_in, H, W) -> (B, C_out, H', W').
 

@@ -13,6 +13,7 @@ from effgrasp.models.blocks import (
     check_divisible_by_4,
     count_parameters,
     scale_channels,
+    split_heads,
 )
 
 __all__ = ["EffGraspNet", "count_parameters", "effgrasp_lite"]
@@ -42,7 +43,8 @@ class EffGraspNet(nn.Module):
                           F * pixel_att(F) * channel_att(F) (SE hidden 10), PixelShuffle(2) -> 40 @ H/2
         MDAFN 1           F = conv3x3(cat(up0 40, skip_half 64)) -> 96 @ H/2, attention (SE hidden 6),
                           PixelShuffle(2) -> 24 @ H
-        heads             4 × conv3x3 (24 -> 1, with bias, no BN) for q, cos 2θ, sin 2θ, width
+        heads             4 × conv3x3 (24 -> 1, with bias, no BN) for q, cos 2θ, sin 2θ, width, stored
+                          as one conv 24 -> 4 (``heads``; output channels in that order)
 
     The skips are the last feature maps of the encoder at each decoder resolution (U-Net style): the
     pooled output of down-sampling block 2 at H/4 and its pre-pool features at H/2. The channel table
@@ -106,10 +108,10 @@ class EffGraspNet(nn.Module):
         self.fusion_half = AttentionFusionUp(self.fusion_quarter.out_channels, c2, f2, attention=mdafn)
         head_channels = self.fusion_half.out_channels
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
-        self.q_head = nn.Conv2d(head_channels, 1, 3, padding=1)
-        self.cos_head = nn.Conv2d(head_channels, 1, 3, padding=1)
-        self.sin_head = nn.Conv2d(head_channels, 1, 3, padding=1)
-        self.width_head = nn.Conv2d(head_channels, 1, 3, padding=1)
+        # The four 3×3 task heads as one conv with 4 output channels (q, cos, sin, width): the same
+        # maps and parameters as four 1-channel convs, but one well-vectorised kernel instead of four
+        # slow 1-output-channel ones (they were ~9 % of CPU time at 300²).
+        self.heads = nn.Conv2d(head_channels, 4, 3, padding=1)
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -121,8 +123,7 @@ class EffGraspNet(nn.Module):
             elif isinstance(m, nn.BatchNorm2d):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
-        for head in (self.q_head, self.cos_head, self.sin_head, self.width_head):
-            nn.init.normal_(head.weight, std=1e-2)
+        nn.init.normal_(self.heads.weight, std=1e-2)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x: (B, in_channels, H, W), H and W divisible by 4 -> dict of four (B, 1, H, W) maps."""
@@ -131,13 +132,7 @@ class EffGraspNet(nn.Module):
         skip_quarter = self.pool2(skip_half)
         deep = self.rfbm(self.residuals(self.convs(skip_quarter)))
         up = self.fusion_half(self.fusion_quarter(deep, skip_quarter), skip_half)
-        up = self.dropout(up)
-        return {
-            "q": self.q_head(up),
-            "cos": self.cos_head(up),
-            "sin": self.sin_head(up),
-            "width": self.width_head(up),
-        }
+        return split_heads(self.heads(self.dropout(up)))
 
 
 def effgrasp_lite(in_channels: int = 4, rfbm: bool = True, mdafn: bool = True) -> EffGraspNet:
