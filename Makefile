@@ -8,7 +8,6 @@ STAMP  := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
 	# torch first and exactly: an unpinned torch pulls a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -e ".[dev]"
@@ -21,6 +20,15 @@ test: $(STAMP)
 
 test-full: $(STAMP)
 	$(PY) -m pytest -q
+
+demo: $(STAMP)
+	$(PY) -m effgrasp.demo
+
+bench: $(STAMP)
+	$(PY) benchmarks/run_all.py
+
+reproduce-smoke: $(STAMP)
+	$(PY) -m experiments.reproduce_smoke --out outputs/reproduce-smoke
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check effgrasp tests benchmarks experiments

@@ -121,15 +121,52 @@ class ReferenceCornell:
         }
 
 
-def ms_per_sample(dataset, passes: int, epoch_keys: bool) -> float:
-    """Median over passes of the mean ms per item of one pass over the dataset."""
+def ms_per_pass(dataset, passes: int, epoch_keys: bool) -> list[float]:
+    """Mean ms per item of each of ``passes`` passes over the dataset."""
     times = []
     for epoch in range(passes):
         start = time.perf_counter()
         for index in range(len(dataset)):
             dataset[(epoch, index)] if epoch_keys else dataset[index]
         times.append((time.perf_counter() - start) * 1000 / len(dataset))
-    return float(np.median(times))
+    return times
+
+
+def ms_per_sample(dataset, passes: int, epoch_keys: bool) -> float:
+    """Median over passes of the mean ms per item of one pass over the dataset."""
+    return float(np.median(ms_per_pass(dataset, passes, epoch_keys)))
+
+
+def _iqr(values: list[float]) -> float:
+    q1, q3 = np.percentile(values, [25, 75])
+    return float(q3 - q1)
+
+
+def measure(root: Path | None = None, passes: int = 3) -> dict[str, dict]:
+    """The run_all figures: ms/sample of the default loader (memory cache, Gaussian targets) and of the
+    uncached one, each against the GG-CNN-style reference timed in the same run (speed-up goal >= 5x)."""
+    root = root or Path(os.environ.get("EFFGRASP_DATA", REPO.parent / "shared" / "data")) / "cornell"
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    reference = ms_per_pass(ReferenceCornell(root), passes, epoch_keys=False)
+    cold = ms_per_pass(CornellDataset(root, modality="rgbd", augment=True, cache=None), passes, True)
+    warm_set = CornellDataset(root, modality="rgbd", augment=True, cache="memory")
+    ms_per_pass(warm_set, 1, True)  # fill the cache
+    warm = ms_per_pass(warm_set, passes, True)
+    stages = stage_breakdown(CornellDataset(root, augment=True, cache="memory"), 1)
+    ref_ms = float(np.median(reference))
+    figures = {}
+    for name, values, note in (
+        ("data loading (memory cache)", warm, "the default data.cache=memory after the first epoch; by stage: "
+         + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + " ms"),
+        ("data loading (no cache)", cold, "data.cache=null: PNG + TIFF decoded for every sample"),
+    ):
+        value = float(np.median(values))
+        figures[name] = {"value": value, "unit": "ms/sample", "spread": _iqr(values), "reference_value": ref_ms,
+                         "reference_spread": _iqr(reference), "ratio": ref_ms / value, "runs": len(values),
+                         "goal": ">= 5x faster", "met": ref_ms / value >= 5.0,
+                         "note": f"Cornell RGB-D, augmented, Gaussian targets, 300², 1 thread; {note}"}
+    return figures
 
 
 def stage_breakdown(dataset: CornellDataset, passes: int) -> dict[str, float]:

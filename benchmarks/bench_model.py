@@ -240,3 +240,113 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# --- the run_all figures -------------------------------------------------------------------------------
+
+RUN_ALL_MODELS: dict[str, Callable[[int], nn.Module]] = {
+    "EffGraspNet": lambda c: EffGraspNet(in_channels=c),
+    "GR-ConvNet": lambda c: GRConvNet(in_channels=c),
+    "GG-CNN2": lambda c: GGCNN2(in_channels=c),
+}
+GOAL_MATMUL_FRACTION = 0.6
+
+
+def training_figures(batch: int = 8, size: int = 300, steps: int = 6, threads: int = 2) -> dict[str, float]:
+    """Images/s and peak RSS of ``steps`` Lightning training steps of GraspModule(EffGraspNet) on random
+    RGB-D batches of the synthetic-scene size; run in a fresh process so ``ru_maxrss`` is this loop's."""
+    import resource
+
+    import lightning as L
+    from torch.utils.data import DataLoader, Dataset
+
+    from effgrasp.module import GraspModule
+
+    torch.set_num_threads(threads)
+
+    class RandomBatches(Dataset):
+        def __len__(self) -> int:
+            return batch * (steps + 2)
+
+        def __getitem__(self, index: int) -> dict:
+            g = torch.Generator().manual_seed(index)
+            item = {"image": torch.randn(4, size, size, generator=g)}
+            item.update({k: torch.rand(1, size, size, generator=g) for k in MAP_KEYS})
+            return item
+
+    class StepTimer(L.Callback):
+        def __init__(self) -> None:
+            self.times: list[float] = []
+
+        def on_train_batch_start(self, *args) -> None:
+            self.start = time.perf_counter()
+
+        def on_train_batch_end(self, *args) -> None:
+            self.times.append(time.perf_counter() - self.start)
+
+    module = GraspModule(EffGraspNet(in_channels=4),
+                         optimizer=lambda params: torch.optim.Adam(params, lr=1e-3))
+    timer = StepTimer()
+    trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=steps + 2, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0, callbacks=[timer])
+    before_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    trainer.fit(module, DataLoader(RandomBatches(), batch_size=batch))
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    per_step = np.asarray(timer.times[2:])  # two warm-up steps
+    ips = batch / per_step
+    return {"images_per_s": float(np.median(ips)), "spread": float(np.subtract(*np.percentile(ips, [75, 25]))),
+            "runs": len(per_step), "peak_rss_mib": peak_kib / 1024, "before_fit_rss_mib": before_kib / 1024}
+
+
+def measure(threads: int = 2, runs: int = 10, size: int = 300) -> dict[str, dict]:
+    """Latency (eager NCHW, eager channels_last, ONNX Runtime) of the three nets at 1×4×size², GFLOP/s of
+    the fastest backend against a 2048² matmul timed in the same interleaved rounds, and training
+    images/s + peak memory (in a child process)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    x = torch.randn(1, 4, size, size)
+    models = {name: make(4).eval() for name, make in RUN_ALL_MODELS.items()}
+    fns: dict[str, Callable[[], object]] = {"matmul": matmul_fn(2048)}
+    ort_error = {}
+    for name, model in models.items():
+        fns[f"{name}/nchw"] = eager_fn(model, x, channels_last=False)
+        fns[f"{name}/nhwc"] = eager_fn(model, x, channels_last=True)
+        fns[f"{name}/ort"], ort_error[name] = onnx_fn(model, x, threads)
+    times = interleaved_ms(fns, runs)
+    matmul_gflops = 2 * 2048**3 / 1e9 / (times["matmul"][0] * 1e-3)
+    figures: dict[str, dict] = {}
+    for name, model in models.items():
+        gmacs = count_gmacs(model, x)
+        for backend, label in (("nchw", "eager"), ("nhwc", "eager channels_last"), ("ort", "ONNX Runtime")):
+            median, iqr = times[f"{name}/{backend}"]
+            eager = times[f"{name}/nchw"][0]
+            figures[f"{name} latency {label}"] = {
+                "value": median, "unit": "ms", "spread": iqr,
+                "reference_value": None if backend == "nchw" else eager,
+                "ratio": None if backend == "nchw" else eager / median, "runs": runs, "goal": None, "met": None,
+                "note": f"1×4×{size}², {threads} threads, {gmacs:.2f} GMACs"
+                + ("" if backend == "nchw" else "; reference = eager NCHW of the same net, same rounds")
+                + (f"; ORT max |err| vs eager {ort_error[name]:.1e}" if backend == "ort" else "")}
+        best = min(("nchw", "nhwc", "ort"), key=lambda b: times[f"{name}/{b}"][0])
+        gflops = 2 * gmacs / (times[f"{name}/{best}"][0] * 1e-3)
+        figures[f"{name} GFLOP/s"] = {
+            "value": gflops, "unit": "GFLOP/s", "spread": None, "reference_value": matmul_gflops,
+            "reference_spread": times["matmul"][1], "ratio": gflops / matmul_gflops, "runs": runs,
+            "goal": ">= 60 % of matmul" if name == "EffGraspNet" else None,
+            "met": gflops / matmul_gflops >= GOAL_MATMUL_FRACTION if name == "EffGraspNet" else None,
+            "note": f"fastest backend: {best}; reference = float32 2048² matmul, same rounds"}
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        train = pool.submit(training_figures, 8, size, 6, threads).result()
+    figures["training throughput"] = {
+        "value": train["images_per_s"], "unit": "images/s", "spread": train["spread"], "reference_value": None,
+        "ratio": None, "runs": train["runs"], "goal": None, "met": None,
+        "note": f"Lightning fit of GraspModule(EffGraspNet), batch 8, 4×{size}², Adam, {threads} threads"}
+    figures["training peak memory"] = {
+        "value": train["peak_rss_mib"], "unit": "MiB (max RSS)", "spread": None,
+        "reference_value": train["before_fit_rss_mib"], "ratio": train["peak_rss_mib"] / train["before_fit_rss_mib"],
+        "runs": 1, "goal": None, "met": None,
+        "note": "resource.getrusage max RSS of a fresh process after the steps; reference = its RSS before fit"}
+    return figures

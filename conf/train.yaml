@@ -12,6 +12,7 @@ defaults:
   - hydra: default
   - _self_
   - experiment: null
+  - launcher: null
 
 task_name: train
 seed: 0

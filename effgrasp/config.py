@@ -11,6 +11,7 @@ import logging
 import os
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -110,18 +111,61 @@ def load_checkpoint(path: Path | str) -> tuple[nn.Module, dict[str, Any]]:
 
 def user_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean bad input (a file, a path, a value), not a bug in effgrasp."""
+    from effgrasp.checks import ConfigError, RunDirError
     from effgrasp.data import DatasetError
     from effgrasp.export import ExportError
     from effgrasp.predict import InputError
 
-    return (DatasetError, CheckpointError, InputError, ExportError, FileNotFoundError)
+    return (DatasetError, CheckpointError, InputError, ExportError, FileNotFoundError, ConfigError, RunDirError)
 
 
-def run_entry_point(name: str, task: Callable[[DictConfig], Any], cfg: DictConfig) -> Any:
+def in_multirun() -> bool:
+    """True inside a job of a Hydra multirun (``-m``), False in a single run or outside Hydra."""
+    if not HydraConfig.initialized():
+        return False
+    from hydra.types import RunMode
+
+    return HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def record_failure(output_dir: Path, err: BaseException, started: float) -> None:
+    """Write ``{"failed": true, "error": ...}`` plus the run metadata as the job's ``metrics.json``.
+
+    A finished run's ``metrics.json`` already in ``output_dir`` is never replaced (the failure may be
+    the refusal to overwrite it).
+    """
+    from effgrasp.checks import finished_metrics
+
+    if finished_metrics(output_dir) is not None:
+        return
+    write_json(output_dir / "metrics.json", {
+        "failed": True,
+        "error": f"{type(err).__name__}: {err}",
+        "overrides": task_overrides(),
+        "commit": git_commit(),
+        "seconds": round(time.time() - started, 2),
+    })
+
+
+def run_entry_point(name: str, task: Callable[[DictConfig], Any], cfg: DictConfig,
+                    keep_sweeping: bool = False) -> Any:
     """Run ``task(cfg)``; bad input ends the process with one line ``<name>: error: <message>`` and exit 2.
 
+    With ``keep_sweeping`` and inside a Hydra multirun job, any exception (bad input or a bug) is logged
+    with its traceback, recorded as ``{"failed": true, "error": ...}`` in the job's ``metrics.json``, and
+    ``None`` is returned, so that Hydra's launcher goes on with the other jobs of the sweep (Hydra 1.3's
+    basic launcher would otherwise stop the whole sweep at the first failing job).
     Set ``EFFGRASP_TRACEBACK=1`` to see the full traceback instead.
     """
+    if keep_sweeping and in_multirun():
+        started = time.time()
+        try:
+            return task(cfg)
+        except Exception as err:  # noqa: BLE001 - one failed job must not end the sweep
+            log.exception("%s: job failed, the sweep goes on: %s", name, err)
+            print(f"{name}: error: {err} (job recorded as failed)", file=sys.stderr)
+            record_failure(Path(HydraConfig.get().runtime.output_dir), err, started)
+            return None
     try:
         return task(cfg)
     except user_errors() as err:

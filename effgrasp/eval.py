@@ -22,6 +22,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from effgrasp.checks import check_train_config
 from effgrasp.config import (
     CONF_DIR,
     count_parameters,
@@ -90,6 +91,7 @@ def simulated_trials(dataset, output_size: int, predictions: list[dict]) -> floa
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate ``cfg.ckpt_path`` on ``cfg.split``; write and return the ``metrics.json`` payload."""
     started = time.time()
+    check_train_config(cfg)
     split = cfg.split
     if split not in SPLITS:
         raise ValueError(f"split={split!r}: expected one of {', '.join(SPLITS)}")
@@ -128,7 +130,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 @hydra.main(config_path=CONF_DIR, config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)
-    run_entry_point("effgrasp-eval", evaluate, cfg)
+    run_entry_point("effgrasp-eval", evaluate, cfg, keep_sweeping=True)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig
 from torch import nn
 
+from effgrasp.checks import check_export_config
 from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_entry_point
 
 log = logging.getLogger("effgrasp.export")
@@ -67,6 +68,7 @@ def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: i
 
 def export(cfg: DictConfig) -> dict:
     """Export ``cfg.ckpt_path`` to ``cfg.out`` and check it; returns ``{"out", "max_abs_diff"}``."""
+    check_export_config(cfg)
     net, info = load_checkpoint(cfg.ckpt_path)
     data = info.get("data", {})
     in_channels = modality_channels(data.get("modality", "rgbd"))

@@ -18,7 +18,31 @@ import math
 import torch
 from torchmetrics import Metric
 
-from effgrasp.geometry import angle_difference, grasps_to_polygons, pairwise_polygon_iou, polygons_to_grasps
+from effgrasp.geometry import angle_difference, grasps_to_polygons, polygon_iou, polygons_to_grasps
+
+
+def _success_batch(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    valid: torch.Tensor,
+    angle_threshold_deg: float,
+    iou_threshold: float,
+) -> torch.Tensor:
+    """Per-prediction correctness for a batch of images at once (one IoU call for all pairs).
+
+    Args:
+        pred: ``(B, k, 6)`` float64 rows ``(cx, cy, angle, length, jaw, score)``.
+        gt: ``(B, N, 4, 2)`` float64 ground-truth polygons, padded to the largest N of the batch.
+        valid: ``(B, N)`` bool, False on the padding.
+
+    Returns:
+        ``(B, k)`` bool tensor.
+    """
+    iou = polygon_iou(grasps_to_polygons(pred[..., :5])[:, :, None], gt[:, None])  # (B, k, N)
+    gt_angle = polygons_to_grasps(gt)[..., 2]  # (B, N)
+    angle_ok = angle_difference(pred[..., 2, None], gt_angle[:, None, :]) < math.radians(angle_threshold_deg)
+    hit = (iou > iou_threshold) & angle_ok & valid[:, None, :]
+    return hit.any(dim=2) & (pred[..., 5] > 0)
 
 
 def grasp_success(
@@ -45,10 +69,11 @@ def grasp_success(
         return torch.zeros(k, dtype=torch.bool, device=pred.device)
     pred64 = pred.to(torch.float64)
     gt64 = gt.to(device=pred.device, dtype=torch.float64)
-    iou = pairwise_polygon_iou(grasps_to_polygons(pred64[:, :5]), gt64)  # (k, N)
-    gt_angle = polygons_to_grasps(gt64)[:, 2]
-    angle_ok = angle_difference(pred64[:, 2, None], gt_angle[None, :]) < math.radians(angle_threshold_deg)
-    return ((iou > iou_threshold) & angle_ok).any(dim=1) & (pred64[:, 5] > 0)
+    valid = torch.ones(1, gt64.shape[0], dtype=torch.bool, device=pred.device)
+    return _success_batch(pred64[None], gt64[None], valid, angle_threshold_deg, iou_threshold)[0]
+
+
+_MAX_PAIRS = 1 << 18  # prediction x ground-truth pairs clipped at once by ``GraspSuccessRate.update``
 
 
 class GraspSuccessRate(Metric):
@@ -77,15 +102,30 @@ class GraspSuccessRate(Metric):
             raise ValueError(f"pred must have shape (B, k, 6), got {tuple(pred.shape)}")
         if len(gt) != pred.shape[0]:
             raise ValueError(f"got {pred.shape[0]} predictions but {len(gt)} ground-truth entries")
+        b, k = pred.shape[0], pred.shape[1]
+        polygons = [torch.as_tensor(g).reshape(-1, 4, 2) for g in gt]
+        pred64 = pred.detach().to(torch.float64)
         top1 = 0
         topk = 0
-        for rows, polygons in zip(pred.detach(), gt, strict=True):
-            ok = grasp_success(rows, polygons, self.angle_threshold_deg, self.iou_threshold)
-            top1 += int(ok[:1].any())
-            topk += int(ok.any())
+        # All images of the batch share one padded IoU call (a few images at a time for big batches).
+        n_max = max((p.shape[0] for p in polygons), default=0)
+        step = max(1, _MAX_PAIRS // max(1, k * n_max))
+        for s in range(0, b if (k > 0 and n_max > 0) else 0, step):
+            part = polygons[s : s + step]
+            n_part = max(p.shape[0] for p in part)
+            padded = torch.zeros(len(part), max(n_part, 1), 4, 2, dtype=torch.float64, device=pred.device)
+            valid = torch.zeros(len(part), max(n_part, 1), dtype=torch.bool, device=pred.device)
+            for i, p in enumerate(part):
+                padded[i, : p.shape[0]] = p.to(device=pred.device, dtype=torch.float64)
+                valid[i, : p.shape[0]] = True
+            ok = _success_batch(
+                pred64[s : s + step], padded, valid, self.angle_threshold_deg, self.iou_threshold
+            )
+            top1 += int(ok[:, 0].sum())
+            topk += int(ok.any(dim=1).sum())
         self.top1_correct += top1
         self.topk_correct += topk
-        self.total += pred.shape[0]
+        self.total += b
 
     def compute(self) -> dict[str, torch.Tensor]:
         total = self.total.clamp_min(1).to(torch.float32)

@@ -27,6 +27,7 @@ import tifffile
 import torch
 from omegaconf import DictConfig
 
+from effgrasp.checks import check_predict_config
 from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
@@ -36,8 +37,9 @@ from effgrasp.representation import decode
 
 log = logging.getLogger("effgrasp.predict")
 
-# Median depth above this many metres after ``depth_scale`` means the units are wrong.
+# Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
 MAX_PLAUSIBLE_DEPTH_M = 20.0
+MIN_PLAUSIBLE_DEPTH_M = 0.02
 
 
 class InputError(ValueError):
@@ -94,11 +96,40 @@ def read_rgb_input(path: Path, max_pixels: int) -> np.ndarray:
     return image
 
 
+def depth_header_shape(path: Path) -> tuple[int, ...] | None:
+    """Shape of a depth TIFF / NPY / PNG from its header, without decoding the pixels (None when unknown)."""
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".tif", ".tiff"):
+            with tifffile.TiffFile(str(path)) as tif:
+                return tuple(tif.pages[0].shape)
+        if suffix == ".npy":
+            with open(path, "rb") as handle:
+                version = np.lib.format.read_magic(handle)
+                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                               else np.lib.format.read_array_header_2_0)
+                shape, _, _ = read_header(handle)
+            return tuple(shape)
+        if suffix == ".png":
+            return image_header_shape(path)
+    except Exception:  # noqa: BLE001 - an unreadable header is reported by the full read below
+        return None
+    return None
+
+
 def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndarray:
-    """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes inpainted."""
+    """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes inpainted.
+
+    Refuses (with `InputError`): more than ``max_pixels`` pixels (checked from the header, before the
+    pixels are decoded), 8-bit or non-numeric data, no valid pixel (all NaN / zero), and a median depth
+    outside [`MIN_PLAUSIBLE_DEPTH_M`, `MAX_PLAUSIBLE_DEPTH_M`] after ``depth_scale`` (wrong units).
+    """
     if not path.is_file():
         raise InputError(f"{path}: depth file not found")
     suffix = path.suffix.lower()
+    header = depth_header_shape(path)
+    if header is not None and len(header) >= 2:
+        check_size(header, path, max_pixels)
     try:
         if suffix in (".tif", ".tiff"):
             depth = tifffile.imread(str(path))
@@ -133,6 +164,9 @@ def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndar
     if median > MAX_PLAUSIBLE_DEPTH_M:
         raise InputError(f"{path}: median depth {median:.1f} m after depth_scale={depth_scale:g} is implausible; "
                          "for depth in millimetres pass depth_scale=0.001")
+    if median < MIN_PLAUSIBLE_DEPTH_M:
+        raise InputError(f"{path}: median depth {median:.4f} m after depth_scale={depth_scale:g} is implausible; "
+                         "depth stored in metres needs depth_scale=1 (0.001 is for millimetres)")
     return inpaint_depth(depth)
 
 
@@ -197,8 +231,24 @@ def save_maps(path: Path, maps: dict[str, torch.Tensor], max_width_px: float) ->
     plt.close(fig)
 
 
+def out_files(out: Path, stem: str) -> list[Path]:
+    """The files `predict` writes into ``out`` for an input named ``stem``."""
+    return [out / f"{stem}_grasps.png", out / f"{stem}_maps.png", out / f"{stem}_grasps.json"]
+
+
+def check_out_files(out: Path, stem: str, overwrite: bool) -> None:
+    """Refuse (before any work) to replace earlier results in ``out`` unless ``overwrite`` is set."""
+    existing = [path for path in out_files(out, stem) if path.exists()]
+    if existing and not overwrite:
+        raise InputError(f"{existing[0]}: already exists; choose another out=DIR or pass +overwrite=true")
+
+
 def predict(cfg: DictConfig) -> list[dict]:
     """Run ``cfg.ckpt_path`` on ``cfg.rgb`` / ``cfg.depth``; print and return the grasp list."""
+    check_predict_config(cfg)
+    out = Path(cfg.out)
+    stem = Path(cfg.rgb or cfg.depth or "image").stem
+    check_out_files(out, stem, bool(cfg.get("overwrite", False)))
     net, info = load_checkpoint(cfg.ckpt_path)
     data = info.get("data", {})
     modality, size = data.get("modality", "rgbd"), int(data.get("output_size", 300))
@@ -230,9 +280,7 @@ def predict(cfg: DictConfig) -> list[dict]:
                     max_width_px=max_width_px, jaw_ratio=float(module_cfg.get("jaw_ratio", 0.5)))[0]
     records = grasp_records(grasps, warped.matrix)
 
-    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = Path(cfg.rgb or cfg.depth).stem
     shown = rgb if rgb is not None else cv2.applyColorMap(
         cv2.normalize(depth, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
     cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))

@@ -22,9 +22,8 @@ from typing import Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from effgrasp.geometry import polygons_to_grasps, wrap_angle
+from effgrasp.geometry import wrap_angle
 
 MAP_KEYS = ("q", "cos", "sin", "width")
 _INSIDE_TOL_PX = 1e-4  # pixels on the rectangle border (within rounding) count as inside
@@ -34,6 +33,42 @@ _Q_SCALE = float(2**24)  # q is stored on a 2^-24 grid (float32 resolution near 
 def _empty_maps(shape: tuple[int, int]) -> dict[str, torch.Tensor]:
     h, w = shape
     return {key: torch.zeros(h, w, dtype=torch.float32) for key in MAP_KEYS}
+
+
+_ARANGE_CACHE_MAX = 1 << 21  # longest cached arange (elements); longer ones are built per call
+_arange_cache: dict[str, np.ndarray] = {}
+
+
+def _arange(n: int, dtype: type = np.int64) -> np.ndarray:
+    """``np.arange(n, dtype=dtype)``, served from a per-process cache (read-only slices) for n <= 2^21."""
+    if n > _ARANGE_CACHE_MAX:
+        return np.arange(n, dtype=dtype)
+    name = np.dtype(dtype).name
+    cached = _arange_cache.get(name)
+    if cached is None or cached.size < n:
+        cached = np.arange(
+            min(max(n, 2 * (0 if cached is None else cached.size), 4096), _ARANGE_CACHE_MAX), dtype=dtype
+        )
+        cached.flags.writeable = False
+        _arange_cache[name] = cached
+    return cached[:n]
+
+
+def _grasps_from_polygons(p: np.ndarray) -> np.ndarray:
+    """``polygons_to_grasps`` for a small float64 numpy batch ``(N, 4, 2) -> (N, 5)`` (same formulas),
+    without torch's per-call cost."""
+    p0, p1, p2, p3 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
+    centre = (p0 + p1 + p2 + p3) / 4.0
+    d01 = p1 - p0
+    angle = np.remainder(np.arctan2(-d01[:, 1], d01[:, 0]) + math.pi / 2, math.pi) - math.pi / 2
+    angle = np.where(angle >= math.pi / 2, angle - math.pi, angle)
+
+    def norm(d: np.ndarray) -> np.ndarray:
+        return np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+
+    length = 0.5 * (norm(d01) + norm(p2 - p3))
+    jaw = 0.5 * (norm(p2 - p1) + norm(p3 - p0))
+    return np.stack([centre[:, 0], centre[:, 1], angle, length, jaw], axis=1)
 
 
 def _rasterise(
@@ -46,43 +81,44 @@ def _rasterise(
 ) -> dict[str, torch.Tensor]:
     """Shared encoder, vectorised over all grasps and with no per-pixel inside test.
 
-    For every (grasp, image row) of the grasp's bounding box the span of pixel centres inside the
-    support rectangle (``|u| <= half_u``, ``|v| <= jaw / 2``) is solved in closed form; the spans are then
-    expanded to pixels (a ragged ``np.repeat``), so the work is proportional to the pixels the grasps
-    cover. Along a span the Gaussian exponent is a quadratic in the column offset ``t`` from the span's
-    reference column ``round(cx)``, with coefficients computed in float64 per span (exactly 0 at the
-    centre pixel when the centre is on a pixel centre). The set-up runs in numpy (small arrays, low
-    per-call cost); one int64 ``scatter_reduce`` (amax) in torch resolves maxima and owners together.
-    The maps are CPU tensors (datasets build them in their workers).
+    For every (grasp, image row) that the grasp's bounding box covers (a "span"), the run of pixel
+    centres inside the support rectangle (``|u| <= half_u``, ``|v| <= jaw / 2``) is solved in closed form;
+    the spans are then expanded to pixels (one ragged ``np.repeat``), so the work is proportional to the
+    pixels the grasps cover. Along a span (fixed row offset ``dy``) the Gaussian exponent is a quadratic
+    in the column offset ``dx``, written in vertex form ``a (dx - tau)^2 + kappa`` with ``a > 0`` and
+    ``kappa = dy^2 ix iy / a >= 0`` per span (float64), so q <= 1 needs no clamp and q is exactly 1 on
+    the centre pixel when the centre lies on a pixel centre (there ``tau = kappa = 0``). Per pixel the
+    work is four gathers of per-span numbers and a handful of in-place float32 operations. One int64
+    ``scatter_reduce`` (amax) resolves maxima and owners together: key = (q quantised to 2^-24) << 32 |
+    span id, spans being numbered grasp-major from 1, so the largest key holds the largest q and, on
+    ties, the grasp that comes last. The maps are CPU tensors (datasets build them in their workers);
+    the only torch operation is the scatter, so the encoder does not contend for torch's thread pool.
     """
     h, w = int(shape[0]), int(shape[1])
-    maps = _empty_maps((h, w))
-    p = torch.as_tensor(np.asarray(polygons) if not torch.is_tensor(polygons) else polygons)
-    p = p.detach().cpu().to(torch.float64).reshape(-1, 4, 2)
-    if p.shape[0] == 0 or h == 0 or w == 0:
-        return maps
     if kind == "gaussian" and sigma not in ("pixels", "relative"):
         raise ValueError(f"sigma must be 'pixels' or 'relative', got {sigma!r}")
-    # The per-span set-up works on small arrays, where numpy's per-call cost is far below torch's.
-    g = polygons_to_grasps(p).numpy()
+    if torch.is_tensor(polygons):
+        polygons = polygons.detach().cpu().numpy()
+    p = np.asarray(polygons, dtype=np.float64).reshape(-1, 4, 2)
+    if p.shape[0] == 0 or h == 0 or w == 0:
+        return _empty_maps((h, w))
+    g = _grasps_from_polygons(p)
     g = g[np.isfinite(g).all(axis=1) & (g[:, 3] > 0) & (g[:, 4] > 0)]
-    if g.shape[0] == 0:
-        return maps
-    n = g.shape[0]
     cx, cy, ang, length, jaw = g.T
     half_u = (length / 2 if kind == "gaussian" else length / 6) + _INSIDE_TOL_PX  # rectangle: central third
     half_v = jaw / 2 + _INSIDE_TOL_PX
     ca, sa = np.cos(ang), np.sin(ang)
     ext_y = half_u * np.abs(sa) + half_v * np.abs(ca)  # vertical half-extent of the rotated rectangle
     y0 = np.clip(np.ceil(cy - ext_y), 0, h).astype(np.int64)
-    y1 = np.clip(np.floor(cy + ext_y), -1, h - 1).astype(np.int64)
-    rows_per = int(max((y1 - y0 + 1).max(), 0))
-    if rows_per == 0:
-        return maps
-    ys = y0[:, None] + np.arange(rows_per)  # (N, R)
-    dy = ys - cy[:, None]
-    c, s = ca[:, None], sa[:, None]
-    hu, hv = half_u[:, None], half_v[:, None]
+    n_rows = np.maximum(np.clip(np.floor(cy + ext_y), -1, h - 1).astype(np.int64) - y0 + 1, 0)
+    n_span = int(n_rows.sum())
+    if n_span == 0:
+        return _empty_maps((h, w))
+    # Spans, grasp-major: grasp index gi and image row ys of each.
+    gi = np.repeat(np.arange(g.shape[0]), n_rows)
+    ys = _arange(n_span) - np.repeat(np.cumsum(n_rows) - n_rows - y0, n_rows)
+    dy = ys - cy[gi]
+    c, s, hu, hv, cxs = ca[gi], sa[gi], half_u[gi], half_v[gi], cx[gi]
     tiny = 1e-12
     # |dx cos - dy sin| <= hu  and  |dx sin + dy cos| <= hv, solved for dx on each row.
     use_c, use_s = np.abs(c) > tiny, np.abs(s) > tiny
@@ -95,61 +131,62 @@ def _rasterise(
     hi_u = np.where(use_c, np.maximum(bu1, bu2), np.where(ok_u, np.inf, -np.inf))
     lo_v = np.where(use_s, np.minimum(bv1, bv2), np.where(ok_v, -np.inf, np.inf))
     hi_v = np.where(use_s, np.maximum(bv1, bv2), np.where(ok_v, np.inf, -np.inf))
-    x_lo = np.maximum(np.ceil(np.clip(cx[:, None] + np.maximum(lo_u, lo_v), -1, w)), 0).astype(np.int64)
-    x_hi = np.minimum(np.floor(np.clip(cx[:, None] + np.minimum(hi_u, hi_v), -1, w)), w - 1).astype(np.int64)
-    counts = np.where(ys <= y1[:, None], np.maximum(x_hi - x_lo + 1, 0), 0).reshape(-1)  # (N R,)
+    x_lo = np.maximum(np.ceil(np.clip(cxs + np.maximum(lo_u, lo_v), -1, w)), 0).astype(np.int64)
+    x_hi = np.minimum(np.floor(np.clip(cxs + np.minimum(hi_u, hi_v), -1, w)), w - 1).astype(np.int64)
+    counts = np.maximum(x_hi - x_lo + 1, 0)  # (S,) pixels of each span
     total = int(counts.sum())
     if total == 0:
-        return maps
-    seg = np.repeat(np.arange(counts.size), counts)  # (P,) span of each pixel
-    x_ref = np.broadcast_to(np.rint(cx).astype(np.int64)[:, None], (n, rows_per))
-    # t: column offset of each pixel from its span's reference column round(cx) (small exact integers)
-    first = np.cumsum(counts) - counts - (x_lo - x_ref).reshape(-1)
-    t = np.arange(total) - first[seg]
-    flat = (ys * w + x_ref).reshape(-1)[seg] + t
+        return _empty_maps((h, w))
+    start = np.cumsum(counts) - counts  # position of each span's first pixel in the pixel list
+    span = np.repeat(_arange(n_span + 1)[1:], counts)  # (P,) 1-based span id of each pixel
+    # Per-span tables get a leading 0 entry (span id 0 = no grasp); pixel j of the list lies at
+    # flat index j + off[span] and column x_lo + j - start.
+    off = np.zeros(n_span + 1, dtype=np.int64)
+    off[1:] = ys * w + x_lo - start
+    flat = off[span]
+    flat += _arange(total)
     if kind == "gaussian":
         if sigma == "pixels":
-            sx = np.full_like(length, float(T))
-            sy = sx
-        else:
-            sx, sy = length / T, jaw / T
-        ix, iy = (0.5 / sx**2)[:, None], (0.5 / sy**2)[:, None]
-        dxr = x_ref - cx[:, None]
-        u0 = dxr * c - dy * s  # (u, v) at the reference column; e_u = (cos, -sin), e_v = (sin, cos)
-        v0 = dxr * s + dy * c
-        # exponent u^2 ix + v^2 iy along a span = qa t^2 + qb t + qc, one coefficient row per span
-        coef = np.stack(
-            [
-                np.broadcast_to(ix * c**2 + iy * s**2, (n, rows_per)),
-                2 * (ix * u0 * c + iy * v0 * s),
-                ix * u0**2 + iy * v0**2,
-            ],
-            axis=-1,
-        ).reshape(-1, 3)
-        qa, qb, qc = (np.ascontiguousarray(col, dtype=np.float32)[seg] for col in coef.T)
-        tf = t.astype(np.float32)
-        qv = np.minimum(np.exp(-((qa * tf + qb) * tf + qc)), np.float32(1.0))
+            ix = np.full_like(length, 0.5 / float(T) ** 2)
+            iy = ix
+        else:  # sx = length / T, sy = jaw / T
+            ix, iy = 0.5 * (T / length) ** 2, 0.5 * (T / jaw) ** 2
+        ixs, iys = ix[gi], iy[gi]
+        # exponent ix u^2 + iy v^2 with u = dx c - dy s, v = dx s + dy c  (e_u = (cos, -sin), e_v = (sin, cos))
+        a2 = ixs * c * c + iys * s * s  # coefficient of dx^2 (> 0)
+        tau = dy * c * s * (ixs - iys) / a2  # dx of the row's minimum
+        kappa = dy * dy * (ixs * iys / a2)  # the row's minimum (>= 0)
+        phi = np.zeros(n_span + 1)
+        phi[1:] = start - x_lo + cxs + tau  # dx - tau = j - phi[span]
+        neg_a = np.zeros(n_span + 1, dtype=np.float32)
+        neg_a[1:] = -a2
+        neg_kappa = np.zeros(n_span + 1, dtype=np.float32)
+        neg_kappa[1:] = -kappa
+        qv = (_arange(total, np.float64) - phi[span]).astype(np.float32)
+        qv *= qv
+        qv *= neg_a[span]
+        qv += neg_kappa[span]  # <= 0 exactly (a product and a sum of non-positive numbers)
+        np.exp(qv, out=qv)
+        qv *= np.float32(_Q_SCALE)
+        np.rint(qv, out=qv)
+        key = qv.astype(np.int64)
+        key <<= 32
+        key += span
     else:
-        qv = np.ones(total, dtype=np.float32)
-    # One scatter does both the maximum and the ownership: key = (q quantised to 2^-24) << 32 | grasp.
-    # The largest key holds the largest q and, on ties (within 2^-24), the grasp that comes last.
-    grasp_of_span = np.repeat(np.arange(n, dtype=np.int64), rows_per)
-    key = (np.rint(qv * np.float32(_Q_SCALE)).astype(np.int64) << 32) + grasp_of_span[seg]
-    best = torch.full((h * w,), -1, dtype=torch.long)
-    best.scatter_reduce_(0, torch.from_numpy(flat), torch.from_numpy(key), reduce="amax")
-    best = best.numpy()
-    written = best >= 0
-    who = np.where(written, best & 0xFFFFFFFF, 0)
-    values = {
-        "q": (best >> 32).astype(np.float32) / np.float32(_Q_SCALE),
-        "cos": np.cos(2 * ang).astype(np.float32)[who],
-        "sin": np.sin(2 * ang).astype(np.float32)[who],
-        "width": np.clip(length / max_width_px, 0.0, 1.0).astype(np.float32)[who],
-    }
-    return {
-        key: torch.from_numpy(np.where(written, val, np.float32(0.0)).reshape(h, w))
-        for key, val in values.items()
-    }
+        key = span + (int(_Q_SCALE) << 32)
+    # One scatter does both the maximum and the ownership: key = (q quantised to 2^-24) << 32 | span.
+    best = np.zeros(h * w, dtype=np.int64)  # 0 = no grasp (span 0, q 0)
+    torch.from_numpy(best).scatter_reduce_(0, torch.from_numpy(flat), torch.from_numpy(key), reduce="amax")
+    owner = best & 0xFFFFFFFF
+    q = (best >> 32).astype(np.float32)
+    q *= np.float32(1.0 / _Q_SCALE)
+    per_grasp = (np.cos(2 * ang), np.sin(2 * ang), np.clip(length / max_width_px, 0.0, 1.0))
+    maps = {"q": torch.from_numpy(q.reshape(h, w))}
+    for key_name, values in zip(("cos", "sin", "width"), per_grasp, strict=True):
+        table = np.zeros(n_span + 1, dtype=np.float32)
+        table[1:] = values[gi]
+        maps[key_name] = torch.from_numpy(table[owner].reshape(h, w))
+    return maps
 
 
 def encode_gaussian(
@@ -268,12 +305,92 @@ def _separable(x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) -> torch
     return torch.matmul(y, rows.to(x.device).T).view(b, w, h).transpose(1, 2)
 
 
-def _max_filter_1d(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
-    """Exact running max over ``[i - radius, i + radius]`` along ``dim`` (-inf outside), by doubling."""
+@functools.lru_cache(maxsize=64)
+def _gaussian_taps(n: int, sigma: float) -> tuple[int, torch.Tensor]:
+    """``(radius, kernel (2 radius + 1,) float32)``: the 1-D kernel of ``_blur_matrix(n, sigma)`` (truncated at
+    4 sigma and at ``n - 1``, normalised)."""
+    radius = min(int(4.0 * sigma + 0.5), n - 1)
+    t = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    kernel = torch.exp(-(t**2) / (2 * sigma**2))
+    return radius, (kernel / kernel.sum()).to(torch.float32)
+
+
+@functools.lru_cache(maxsize=64)
+def _reflect_index(n: int, radius: int, device: torch.device) -> torch.Tensor:
+    """``(n + 2 radius,)`` source index of each sample of a length-n signal reflect-padded by ``radius``
+    (``radius <= n - 1``; mirrors without repeating the edge sample, as numpy / torch ``"reflect"``)."""
+    i = torch.arange(-radius, n + radius).abs()
+    return torch.where(i > n - 1, 2 * (n - 1) - i, i).to(device)
+
+
+_BLUR_BLOCK = 32  # rows (columns) per block of the banded blur products
+
+
+def _blur_rows(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``_blur_matrix(L, sigma) @ x[i]`` for every ``i`` of a contiguous ``(B, L, C)`` tensor (blur along L).
+
+    The blur matrix is banded, so it is applied block-wise: 32 output rows at a time take only the
+    ``32 + 2 radius`` input rows they depend on. Interior blocks all use the same sub-matrix (one
+    batched product over a strided view, no copy); the first and last blocks use their own rows of the
+    matrix, which hold the reflect padding. Returns a contiguous ``(B, L, C)`` tensor.
+    """
+    b, n, c = x.shape
+    mat = _blur_matrix(n, sigma).to(x.device)
+    radius = min(int(4.0 * sigma + 0.5), n - 1)
+    bk = max(_BLUR_BLOCK, radius)
+    m = (n - radius) // bk - 1  # interior blocks 1..m read rows [i bk - r, (i + 1) bk + r)
+    if m < 2:
+        return torch.matmul(mat, x)
+    e0 = (m + 1) * bk
+    out = torch.empty_like(x)
+    out[:, :bk] = torch.matmul(mat[:bk, : bk + radius], x[:, : bk + radius])
+    out[:, e0:] = torch.matmul(mat[e0:, e0 - radius :], x[:, e0 - radius :])
+    kern = mat[bk : 2 * bk, bk - radius : 2 * bk + radius].expand(m, bk, bk + 2 * radius)
+    for i in range(b):
+        xi = x[i]
+        view = xi.as_strided((m, bk + 2 * radius, c), (bk * c, c, 1), xi.storage_offset() + (bk - radius) * c)
+        torch.bmm(kern, view, out=out[i, bk:e0].view(m, bk, c))
+    return out
+
+
+def _blur_cols(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``x[i] @ _blur_matrix(L, sigma)^T`` for a contiguous ``(B, R, L)`` tensor (blur along L), block-wise
+    as ``_blur_rows``. Returns a contiguous ``(B, R, L)`` tensor."""
+    b, r, n = x.shape
+    x2 = x.reshape(b * r, n)
+    mat = _blur_matrix(n, sigma).to(x.device)
+    radius = min(int(4.0 * sigma + 0.5), n - 1)
+    bk = max(_BLUR_BLOCK, radius)
+    m = (n - radius) // bk - 1
+    if m < 2:
+        return torch.matmul(x, mat.T)
+    e0 = (m + 1) * bk
+    out = torch.empty_like(x2)
+    out[:, :bk] = torch.matmul(x2[:, : bk + radius], mat[:bk, : bk + radius].T)
+    out[:, e0:] = torch.matmul(x2[:, e0 - radius :], mat[e0:, e0 - radius :].T)
+    kern = mat[bk : 2 * bk, bk - radius : 2 * bk + radius].T.expand(m, bk + 2 * radius, bk)
+    view = x2.as_strided((m, b * r, bk + 2 * radius), (bk, n, 1), x2.storage_offset() + bk - radius)
+    out[:, bk:e0].view(b * r, m, bk).copy_(torch.bmm(view, kern).permute(1, 0, 2))
+    return out.view(b, r, n)
+
+
+def _smooth(q: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian blur of ``q (B, H, W)`` (sigma pixels, truncated at 4 sigma, reflect padding): the numbers of
+    ``_separable(q, _blur_matrix(H, sigma), _blur_matrix(W, sigma))`` up to float rounding, at a fraction
+    of the cost (banded block products). Returns a contiguous ``(B, H, W)`` tensor."""
+    return _blur_cols(_blur_rows(q.contiguous(), sigma), sigma)
+
+
+def _running_max(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
+    """Exact running max over ``[i - radius, i + radius]`` along ``dim`` (values beyond the ends do not
+    count), by doubling; float or integer ``x``, same shape and memory layout."""
     size = 2 * radius + 1
     n = x.shape[dim]
-    pad = [0, 0] * (x.dim() - 1 - (dim % x.dim())) + [radius, radius]
-    m = F.pad(x, pad, value=-math.inf)  # length n + 2 radius
+    low = -math.inf if x.is_floating_point() else torch.iinfo(x.dtype).min
+    shape = list(x.shape)
+    shape[dim] = n + 2 * radius
+    m = x.new_full(shape, low)
+    m.narrow(dim, radius, n).copy_(x)
     span = 1
     while 2 * span <= size:
         length = m.shape[dim]
@@ -285,7 +402,104 @@ def _max_filter_1d(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
 
 def _max_filter(x: torch.Tensor, radius: int) -> torch.Tensor:
     """Max over the ``(2 radius + 1)^2`` window of ``(B, H, W)`` maps (-inf beyond the border)."""
-    return _max_filter_1d(_max_filter_1d(x, radius, -1), radius, -2)
+    return _running_max(_running_max(x, radius, -1), radius, -2)
+
+
+def _ordered_int(x: torch.Tensor) -> torch.Tensor:
+    """int64 in ``[-2^31, 2^31)`` with the order of the float32 values ``x`` (-0.0 counts as +0.0)."""
+    bits = (x.to(torch.float32) + 0.0).view(torch.int32)
+    return torch.where(bits >= 0, bits, bits ^ 0x7FFFFFFF).to(torch.int64)
+
+
+def _lexicographic_peaks(
+    qs: torch.Tensor, radius: int, threshold: float, n_cand: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Peaks of ``qs (B, H, W)`` ranked by ``(qs, G)``, ``G`` a Gaussian blur of sigma ``radius``.
+
+    A pixel is a peak when its ``(qs, G)`` pair is the lexicographic maximum of its window (an int64 key
+    ``qs`` bits << 32 | ``G`` bits, so that ``G`` only breaks exact ties of ``qs``) and ``qs >= threshold``;
+    among exactly equal keys within ``radius`` only the lowest flat index is kept.
+
+    Returns ``(flat index (B, n_cand), alive (B, n_cand) bool)``, the peaks first, by descending key.
+    """
+    b, h, w = qs.shape
+    blurred = _smooth(qs, float(radius))
+    key = (_ordered_int(qs) << 32) | (_ordered_int(blurred) + (1 << 31))
+    lowest = torch.iinfo(torch.int64).min
+    peaks = (key == _max_filter(key, radius)) & (qs >= threshold)
+    flat_key = torch.where(peaks, key, torch.full_like(key, lowest)).reshape(b, -1)
+    cand_key, cand_idx = flat_key.topk(n_cand, dim=1)  # (B, n_cand), sorted descending
+    alive = cand_key > lowest
+    # Exact ties inside one window survive the max filter; keep the lowest flat index of each group.
+    cy, cx = cand_idx // w, cand_idx % w
+    near = ((cy[:, :, None] - cy[:, None, :]).abs() <= radius) & (
+        (cx[:, :, None] - cx[:, None, :]).abs() <= radius
+    )
+    tied = (cand_key[:, :, None] == cand_key[:, None, :]) & near & alive[:, None, :]
+    beaten = (tied & (cand_idx[:, None, :] < cand_idx[:, :, None])).any(dim=2)
+    alive = alive & ~beaten
+    order = torch.sort((~alive).to(torch.int8), dim=1, stable=True).indices
+    return torch.gather(cand_idx, 1, order), torch.gather(alive, 1, order)
+
+
+def _strict_window_max(
+    qs: torch.Tensor, row_max: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, radius: int
+) -> torch.Tensor:
+    """For candidate pixels ``(bi, yi, xi)`` (each ``(n,)``) that equal the max of their window, whether
+    no other pixel of the window holds the same value.
+
+    ``qs``: ``(B, H, W)`` (any strides); ``row_max``: its running max along W (``_running_max(qs, radius,
+    2)``). The window without its centre = the other rows' ``row_max`` plus the centre row's other pixels.
+    """
+    _, h, w = qs.shape
+    offsets = torch.cat([torch.arange(-radius, 0), torch.arange(1, radius + 1)]).to(qs.device)  # (2r,)
+    rows = yi[:, None] + offsets
+    cols = xi[:, None] + offsets
+    b2 = bi[:, None].expand_as(rows)
+    up_down = row_max[b2, rows.clamp(0, h - 1), xi[:, None].expand_as(rows)]
+    up_down = torch.where((rows >= 0) & (rows < h), up_down, -math.inf)
+    left_right = qs[b2, yi[:, None].expand_as(cols), cols.clamp(0, w - 1)]
+    left_right = torch.where((cols >= 0) & (cols < w), left_right, -math.inf)
+    others = torch.maximum(up_down.amax(dim=1), left_right.amax(dim=1))
+    return others < qs[bi, yi, xi]
+
+
+_DENSE_CHUNK_PX = 1 << 19  # pixels per chunk of the dense decoding steps (~2 MB of float32)
+_FEW_TIES = 64  # tied pixels (candidates and their partners) resolved one by one; more -> whole images
+
+
+def _break_few_ties(
+    qs: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, radius: int
+) -> torch.Tensor | None:
+    """The ``(q, G)`` ranking of ``_lexicographic_peaks`` for a few window maxima that tie with other pixels.
+
+    ``(bi, yi, xi)`` (each ``(n,)``) are pixels of ``qs (B, H, W)`` that equal the max of their window and
+    share it with at least one other pixel of the window (a "partner"). A pixel wins when its ``G``
+    (Gaussian blur of sigma ``radius``, evaluated at that pixel only) beats every partner's, equal ``G``
+    going to the lower flat index. Returns ``(n,)`` bool, or ``None`` when there are more than
+    ``_FEW_TIES`` tied pixels (a plateau), for which the whole-image ranking is cheaper.
+    """
+    _, h, w = qs.shape
+    if bi.numel() > _FEW_TIES:
+        return None
+    offsets = torch.arange(-radius, radius + 1, device=qs.device)
+    rows = yi[:, None, None] + offsets[None, :, None]
+    cols = xi[:, None, None] + offsets[None, None, :]
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    window = qs[bi[:, None, None], rows.clamp(0, h - 1), cols.clamp(0, w - 1)]
+    partner = inside & (window == qs[bi, yi, xi][:, None, None])
+    partner[:, radius, radius] = False
+    t, dy, dx = partner.nonzero(as_tuple=True)
+    if bi.numel() + t.numel() > _FEW_TIES:
+        return None
+    py, px = yi[t] + dy - radius, xi[t] + dx - radius
+    g_self = _blur_at(qs, bi, yi, xi, float(radius))
+    g_partner = _blur_at(qs, bi[t], py, px, float(radius))
+    idx_self = yi * w + xi
+    loses = (g_partner > g_self[t]) | ((g_partner == g_self[t]) & (py * w + px < idx_self[t]))
+    beaten = torch.zeros(bi.numel(), dtype=torch.bool, device=qs.device)
+    beaten[t[loses]] = True
+    return ~beaten
 
 
 @torch.no_grad()
@@ -302,14 +516,17 @@ def decode(
 
     Steps: optional Gaussian smoothing (``smooth_sigma`` pixels, truncated at 4 sigma, reflect padding;
     0 disables) of q, cos, sin and width — never of the angle; peaks = pixels that are the maximum of
-    their ``(2 min_distance + 1)^2`` neighbourhood (the max-pool NMS) with ``q >= threshold``; the ``k``
-    highest peaks per image. The blur is separable and done as two matrix products; cos, sin and width
-    are smoothed only at the chosen peaks (the same numbers as smoothing the whole map).
+    their ``(2 min_distance + 1)^2`` neighbourhood (the max-pool NMS, a separable running max) with
+    ``q >= threshold``; the ``k`` highest peaks per image. The blur of q is two depthwise 1-D
+    convolutions; cos, sin and width are smoothed only at the chosen peaks (a 17 x 17 weighted sum
+    there for sigma 2: the same numbers as smoothing the whole map).
 
-    Plateaus (e.g. the flat central third of a rectangle target) give one peak near their middle: the
-    NMS ranks pixels by ``q + 1e-3 * G(q)``, with ``G`` a Gaussian blur of sigma ``min_distance`` (strictly
-    largest in the middle of a flat region); exact ties left after that keep only the lowest-index
-    pixel within ``min_distance``.
+    Plateaus (e.g. the flat central third of a rectangle target) give one peak near their middle: where
+    a window's maximum is held by several pixels, pixels are ranked by the pair ``(q, G)``
+    lexicographically, with ``G`` a Gaussian blur of q of sigma ``min_distance`` (strictly largest in the
+    middle of a flat region), so ``G`` only decides between exactly equal q; exact ties left after that
+    keep only the lowest-index pixel within ``min_distance``. ``G`` is computed only for the images
+    that have such a tie (a map without ties needs no tie-break), so it costs nothing on network output.
     The reported score is the (smoothed) q itself.
 
     Args:
@@ -333,50 +550,93 @@ def decode(
     if k <= 0 or h * w == 0 or b == 0:
         return out
     smooth = bool(smooth_sigma) and smooth_sigma > 0
-    if smooth:
-        blur_h, blur_w = _blur_matrix(h, float(smooth_sigma)), _blur_matrix(w, float(smooth_sigma))
-        qs = _separable(q[:, 0], blur_h, blur_w)  # (B, H, W)
-    else:
-        qs = q[:, 0]
     radius = max(int(min_distance), 0)
+    # The dense part (blur, running max, peak test) runs on a few images at a time so that its
+    # intermediates stay in cache; it yields the window maxima of each chunk.
+    chunk = max(1, _DENSE_CHUNK_PX // (h * w))
+    qs_parts, found = [], []
+    for c0 in range(0, b, chunk):
+        qs_c = _smooth(q[c0 : c0 + chunk, 0], float(smooth_sigma)) if smooth else q[c0 : c0 + chunk, 0]
+        qs_parts.append(qs_c)
+        if radius > 0:
+            row_max = _running_max(qs_c, radius, 2)
+            bi, yi, xi = (qs_c == _running_max(row_max, radius, 1)).nonzero(as_tuple=True)
+            score = qs_c[bi, yi, xi]
+            keep = score >= threshold
+            bi, yi, xi, score = bi[keep], yi[keep], xi[keep], score[keep]
+            strict = _strict_window_max(qs_c, row_max, bi, yi, xi, radius)
+            found.append((bi + c0, yi, xi, score, strict))
+    qs = qs_parts[0] if len(qs_parts) == 1 else torch.cat(qs_parts)
+    top_b, top_idx = (
+        torch.zeros(0, dtype=torch.long, device=dev),
+        torch.zeros(0, dtype=torch.long, device=dev),
+    )
+    slot = torch.zeros(0, dtype=torch.long, device=dev)
     if radius > 0:
-        # Tie-break for plateaus: a wide blur of q is strictly largest at a plateau's middle.
-        wide = float(max(radius, 1))
-        rank = qs + 1e-3 * _separable(qs, _blur_matrix(h, wide), _blur_matrix(w, wide))
-        peaks = (rank == _max_filter(rank, radius)) & (qs >= threshold)
+        bi, yi, xi, score, keep = (torch.cat(parts) for parts in zip(*found, strict=True))
+        tied_images = torch.zeros(b, dtype=torch.bool, device=dev)
+        if not bool(keep.all()):
+            tied = (~keep).nonzero()[:, 0]
+            won = _break_few_ties(qs, bi[tied], yi[tied], xi[tied], radius)
+            if won is None:  # plateaus: rank those images by (q, G) everywhere
+                tied_images[bi[tied]] = True
+            else:
+                keep[tied] = won
+        fast = keep & ~tied_images[bi]
+        bi, idx, score = bi[fast], (yi * w + xi)[fast], score[fast]
+        # per image: descending score, then ascending flat index
+        order = torch.sort(idx, stable=True).indices
+        order = order[torch.sort(score[order], descending=True, stable=True).indices]
+        order = order[torch.sort(bi[order], stable=True).indices]
+        bi, idx = bi[order], idx[order]
+        counts = torch.bincount(bi, minlength=b)
+        rank = torch.arange(bi.numel(), device=dev) - (torch.cumsum(counts, 0) - counts)[bi]
+        first_k = rank < k
+        top_b, top_idx, slot = bi[first_k], idx[first_k], rank[first_k]
+        if bool(tied_images.any()):
+            which = tied_images.nonzero()[:, 0]
+            cand_idx, alive = _lexicographic_peaks(
+                qs[which].contiguous(), radius, threshold, min(4 * k + 8, h * w)
+            )
+            kk = min(k, cand_idx.shape[1])
+            cand_idx, alive = cand_idx[:, :kk], alive[:, :kk]
+            pos = torch.arange(kk, device=dev).expand_as(cand_idx)
+            top_b = torch.cat([top_b, which[:, None].expand_as(cand_idx)[alive]])
+            top_idx = torch.cat([top_idx, cand_idx[alive]])
+            slot = torch.cat([slot, pos[alive]])
     else:
-        rank = qs
-        peaks = qs >= threshold
-    flat_rank = torch.where(peaks, rank, torch.full_like(rank, -math.inf)).reshape(b, -1)
-    n_cand = min(4 * k + 8, h * w) if radius > 0 else min(k, h * w)
-    cand_rank, cand_idx = flat_rank.topk(n_cand, dim=1)  # (B, n_cand), sorted descending
-    alive = torch.isfinite(cand_rank)
-    if radius > 0:
-        # Exact ties inside one window survive the max filter; keep the lowest flat index of each group.
-        cy, cx = cand_idx // w, cand_idx % w
-        near = ((cy[:, :, None] - cy[:, None, :]).abs() <= radius) & (
-            (cx[:, :, None] - cx[:, None, :]).abs() <= radius
-        )
-        tied = (cand_rank[:, :, None] == cand_rank[:, None, :]) & near & alive[:, None, :]
-        beaten = (tied & (cand_idx[:, None, :] < cand_idx[:, :, None])).any(dim=2)
-        alive = alive & ~beaten
-    order = torch.sort((~alive).to(torch.int8), dim=1, stable=True).indices[:, : min(k, n_cand)]
-    top_idx = torch.gather(cand_idx, 1, order)
-    found = torch.gather(alive, 1, order)
-    kk = top_idx.shape[1]
+        flat = torch.where(qs >= threshold, qs, torch.full_like(qs, -math.inf)).reshape(b, -1)
+        cand_rank, cand_idx = flat.topk(min(k, h * w), dim=1)
+        alive = torch.isfinite(cand_rank)
+        pos = torch.arange(cand_idx.shape[1], device=dev).expand_as(cand_idx)
+        top_b = torch.arange(b, device=dev)[:, None].expand_as(cand_idx)[alive]
+        top_idx, slot = cand_idx[alive], pos[alive]
     ty, tx = top_idx // w, top_idx % w
+    score = qs[top_b, ty, tx]
     values = []
-    for key in MAP_KEYS:
-        m = maps[key].to(torch.float32)[:, 0]  # (B, H, W)
+    for key in ("cos", "sin", "width"):
+        m = maps[key][:, 0]
         if smooth:
-            row_w = blur_h.to(dev)[ty]  # (B, kk, H)
-            col_w = blur_w.to(dev)[tx]  # (B, kk, W)
-            values.append(torch.einsum("bkh,bhw,bkw->bk", row_w, m, col_w))
+            values.append(_blur_at(m, top_b, ty, tx, float(smooth_sigma)))
         else:
-            values.append(m.reshape(b, -1).gather(1, top_idx))
-    q_at, cos_at, sin_at, width_at = values
+            values.append(m[top_b, ty, tx].to(torch.float32))
+    cos_at, sin_at, width_at = values
     angle = wrap_angle(0.5 * torch.atan2(sin_at, cos_at))
     length = width_at.clamp_min(0.0) * max_width_px
-    rows = torch.stack([tx.float(), ty.float(), angle, length, length * jaw_ratio, q_at], dim=-1)
-    out[:, :kk] = torch.where(found[..., None], rows, torch.zeros_like(rows))
+    rows = torch.stack([tx.float(), ty.float(), angle, length, length * jaw_ratio, score], dim=-1)
+    out[top_b, slot] = rows
     return out
+
+
+def _blur_at(
+    m: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, sigma: float
+) -> torch.Tensor:
+    """The Gaussian blur of ``m (B, H, W)`` (as ``_smooth_whb``) at the pixels ``(bi, yi, xi)`` only, ``(n,)``:
+    a ``K x K`` weighted sum of reflect-indexed samples around each pixel."""
+    _, h, w = m.shape
+    rad_h, k_h = _gaussian_taps(h, sigma)
+    rad_w, k_w = _gaussian_taps(w, sigma)
+    rows = _reflect_index(h, rad_h, m.device)[yi[:, None] + torch.arange(2 * rad_h + 1, device=m.device)]
+    cols = _reflect_index(w, rad_w, m.device)[xi[:, None] + torch.arange(2 * rad_w + 1, device=m.device)]
+    patch = m[bi[:, None, None], rows[:, :, None], cols[:, None, :]].to(torch.float32)  # (n, Kh, Kw)
+    return torch.einsum("nij,i,j->n", patch, k_h.to(m.device), k_w.to(m.device))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,10 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from effgrasp.checks import check_run_dir, check_train_config, preflight_samples
 from effgrasp.config import (
     CONF_DIR,
+    CheckpointError,
     count_parameters,
     git_commit,
     run_entry_point,
@@ -46,6 +49,18 @@ def build_loggers(cfg: DictConfig | None) -> list:
     return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
 
 
+def check_complete_checkpoint(path: Path) -> None:
+    """Raise `CheckpointError` when ``path`` is not a complete zip archive (torch's checkpoint format).
+
+    A run killed while writing ``last.ckpt`` leaves a truncated file without the zip's central directory;
+    this is caught here, with a way out, instead of as an unpickling traceback inside Lightning.
+    """
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"{path}: incomplete or damaged checkpoint (the run was probably killed while "
+                              "writing it); resume from another file with ckpt_path=PATH (e.g. the best "
+                              "checkpoint in the same folder) or start a new hydra.run.dir")
+
+
 def resolve_resume(ckpt_path: str | None, output_dir: Path) -> str | None:
     """``"last"`` → ``<output_dir>/checkpoints/last.ckpt`` (None when it does not exist yet)."""
     if ckpt_path in (None, "", "null"):
@@ -53,6 +68,7 @@ def resolve_resume(ckpt_path: str | None, output_dir: Path) -> str | None:
     if ckpt_path == "last":
         last = output_dir / "checkpoints" / "last.ckpt"
         if last.is_file():
+            check_complete_checkpoint(last)
             return str(last)
         log.warning("ckpt_path=last but %s does not exist: starting a fresh run", last)
         return None
@@ -86,12 +102,15 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Fit, select on val, test once; write and return the run's ``metrics.json`` payload."""
     started = time.time()
+    check_train_config(cfg)
     output_dir = Path(cfg.paths.output_dir)
+    check_run_dir(output_dir, cfg.get("ckpt_path"))
     output_dir.mkdir(parents=True, exist_ok=True)
     L.seed_everything(cfg.seed, workers=True)
 
     representation = instantiate(cfg.representation)
     datamodule = instantiate(cfg.data, representation=representation)
+    log.info("preflight: %d samples decoded before fitting", preflight_samples(datamodule))
     net = instantiate(cfg.model)
     module = instantiate(cfg.module, net=net)
     module.run_info = run_info(cfg)
@@ -127,8 +146,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
 @hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
-    """Console entry point; returns val top-1 so that Hydra sweepers can optimise it."""
-    return run_entry_point("effgrasp-train", train, cfg)["val"].get("acc")
+    """Console entry point; returns val top-1 so that Hydra sweepers can optimise it.
+
+    In a multirun (``-m``) a failing job is recorded as failed in its ``metrics.json`` and returns None;
+    the other jobs still run (see `effgrasp.config.run_entry_point`).
+    """
+    metrics = run_entry_point("effgrasp-train", train, cfg, keep_sweeping=True)
+    return None if metrics is None else metrics["val"].get("acc")
 
 
 if __name__ == "__main__":

@@ -173,6 +173,7 @@ def test_pixel_shuffle_inputs_are_multiples_of_4_at_any_width() -> None:
         net = EffGraspNet(width=width)
         for fusion in (net.fusion_quarter, net.fusion_half):
             assert fusion.fuse[0].out_channels % 4 == 0
+            assert fusion.out_channels >= 8
     assert scale_channels(32, 0.25) == 8 and scale_channels(64, 0.3) == 16 and scale_channels(10, 0.1) == 8
     with pytest.raises(ValueError):
         scale_channels(32, 0.0)

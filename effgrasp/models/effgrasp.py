@@ -49,7 +49,8 @@ class EffGraspNet(nn.Module):
     The skips are the last feature maps of the encoder at each decoder resolution (U-Net style): the
     pooled output of down-sampling block 2 at H/4 and its pre-pool features at H/2. The channel table
     (module constants below) was chosen to land on the paper's 4.67 M parameters; ``width`` scales
-    every entry (rounded to multiples of 8, so each PixelShuffle input is a multiple of 4).
+    every entry (rounded to multiples of 8, so each PixelShuffle input is a multiple of 4; the two fused
+    maps keep at least 32 channels, i.e. at least 8 after each PixelShuffle).
 
     Parameter counts with ``in_channels=4`` (4.67 M is the paper's figure; 1 or 3 inputs remove
     288 per missing channel):
@@ -61,7 +62,7 @@ class EffGraspNet(nn.Module):
     width 1.0, rfbm off                     4 554 998
     width 1.0, mdafn off                    4 675 236
     width 1.0, rfbm + mdafn off             4 548 068
-    width 0.25 (``effgrasp_lite``)            294 886
+    width 0.25 (``effgrasp_lite``)            296 990
     ======================================  ==========
 
     Output activations: none. The heads are raw linear 3×3 convolutions, as in GR-ConvNet: the targets
@@ -91,8 +92,9 @@ class EffGraspNet(nn.Module):
         c2 = scale_channels(DOWN2_CHANNELS, width)
         c_mid = scale_channels(CONV_MID_CHANNELS, width)
         c3 = scale_channels(BOTTLENECK_CHANNELS, width)
-        f4 = scale_channels(FUSED_QUARTER_CHANNELS, width)
-        f2 = scale_channels(FUSED_HALF_CHANNELS, width)
+        # At least 32 fused channels, so that at least 8 channels leave each PixelShuffle.
+        f4 = max(32, scale_channels(FUSED_QUARTER_CHANNELS, width))
+        f2 = max(32, scale_channels(FUSED_HALF_CHANNELS, width))
         self.in_channels = in_channels
 
         self.down1 = nn.Sequential(
@@ -136,5 +138,5 @@ class EffGraspNet(nn.Module):
 
 
 def effgrasp_lite(in_channels: int = 4, rfbm: bool = True, mdafn: bool = True) -> EffGraspNet:
-    """EffGraspNet at ``width=0.25`` (≈0.29 M parameters with 4 inputs), sized for CPU demos."""
+    """EffGraspNet at ``width=0.25`` (≈0.30 M parameters with 4 inputs), sized for CPU demos."""
     return EffGraspNet(in_channels=in_channels, width=0.25, rfbm=rfbm, mdafn=mdafn)

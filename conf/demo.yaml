@@ -1,0 +1,27 @@
+# make demo / python -m effgrasp.demo: the quickstart on the built-in synthetic scenes.
+# Generates (or reuses) train scenes of the training object families and test scenes of unseen objects,
+# trains model=effgrasp_lite, evaluates the val-selected checkpoint on the unseen objects with the
+# rectangle metric and simulated grasp trials, and writes metrics.json, results.md and PNGs.
+defaults:
+  - paths: default
+  - hydra: default
+  - _self_
+
+task_name: demo
+seed: 0
+# Scenes are cached here and reused when the generation settings match.
+data_dir: ${paths.root_dir}/data/synthetic
+scenes_train: 400
+scenes_test: 100
+res: 300
+# Network input side (scenes are resized res -> output_size).
+output_size: 160
+model: effgrasp_lite
+epochs: 12
+batch_size: 8
+# Hard cap on the training time (Lightning's max_time, DD:HH:MM:SS).
+max_time: "00:00:09:00"
+# How many test scenes get a PNG of input, maps and top grasp.
+figures: 4
+# Any further overrides of the train config.
+train_overrides: []

@@ -1,0 +1,240 @@
+"""Validation of composed configs before anything is built, and of the run directory before it is written.
+
+The configs are plain YAML (no structured schema), so Hydra accepts ``data.batch_size=abc`` or
+``trainer.max_epochs=-3`` and the failure would surface deep inside Lightning, possibly mid-epoch.
+`check_train_config` checks the values the entry points rely on and raises one `ConfigError` naming the
+key, the bad value and what is expected; `check_run_dir` refuses to overwrite a finished run.
+
+Only keys that are present are checked (an experiment config may drop a group); unknown keys of the
+``trainer`` node (added with ``+trainer.foo=1``) are refused against the ``lightning.Trainer`` signature.
+Hydra itself already refuses ``trainer.foo=1`` without ``+`` (the key is not in the config).
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+MODALITIES = ("d", "rgb", "rgbd")
+SPLITS = ("image", "object", "all")
+SIGMAS = ("pixels", "relative")
+CACHES = (None, "memory", "disk")
+# EffGraspNet, GR-ConvNet and GG-CNN2 down-sample twice by 2 and up-sample back: the side must divide by 4.
+OUTPUT_SIZE_MULTIPLE = 4
+MIN_OUTPUT_SIZE = 32
+
+
+class ConfigError(ValueError):
+    """A config value of the wrong type or outside its range; the message names the key and the fix."""
+
+
+class RunDirError(ValueError):
+    """The run directory holds a run that a new run would overwrite."""
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _raw(node: DictConfig, key: str) -> Any:
+    """``node[key]`` resolved, or the string of an unresolvable interpolation (reported, not raised)."""
+    try:
+        return node[key]
+    except Exception as err:  # noqa: BLE001 - a broken interpolation is itself a config error
+        raise ConfigError(f"{key}: cannot be resolved ({type(err).__name__}: {err})") from err
+
+
+def _check(node: DictConfig | None, prefix: str, key: str, valid: Callable[[Any], bool], expected: str) -> None:
+    """Raise `ConfigError` when ``node.key`` exists and ``valid(value)`` is false."""
+    if node is None or key not in node:
+        return
+    value = _raw(node, key)
+    if not valid(value):
+        raise ConfigError(f"{prefix}{key}={value!r} ({type(value).__name__}): expected {expected}; "
+                          f"fix it on the command line, e.g. {prefix}{key}=<{expected.split(' ')[0]}>")
+
+
+def _int_at_least(low: int) -> Callable[[Any], bool]:
+    return lambda v: _is_int(v) and v >= low
+
+
+def trainer_arguments() -> set[str]:
+    """Names ``lightning.Trainer.__init__`` accepts (plus Hydra's ``_target_``)."""
+    import lightning as L
+
+    return set(inspect.signature(L.Trainer.__init__).parameters) - {"self"} | {"_target_"}
+
+
+def check_trainer(trainer: DictConfig | None) -> None:
+    """The ``trainer`` node: known arguments only, positive epochs, sane precision."""
+    if trainer is None:
+        return
+    unknown = sorted(set(trainer.keys()) - trainer_arguments())
+    if unknown:
+        raise ConfigError(f"trainer.{unknown[0]}: not an argument of lightning.Trainer; remove it "
+                          "(see the Trainer docs for the accepted names)")
+    _check(trainer, "trainer.", "max_epochs", lambda v: v is None or (_is_int(v) and (v >= 1 or v == -1)),
+           "integer >= 1 (or -1 for no limit)")
+    _check(trainer, "trainer.", "max_steps", lambda v: _is_int(v) and (v >= 1 or v == -1),
+           "integer >= 1 (or -1 for no limit)")
+    for key in ("log_every_n_steps", "check_val_every_n_epoch"):
+        _check(trainer, "trainer.", key, lambda v: v is None or (_is_int(v) and v >= 1), "integer >= 1")
+    for key in ("limit_train_batches", "limit_val_batches", "limit_test_batches"):
+        _check(trainer, "trainer.", key, lambda v: (_is_int(v) and v >= 0) or (_is_number(v) and 0 <= v <= 1),
+               "integer >= 0 (batches) or float in [0, 1] (fraction)")
+    _check(trainer, "trainer.", "devices",
+           lambda v: v == "auto" or (_is_int(v) and (v >= 1 or v == -1)) or isinstance(v, list | str)
+           or OmegaConf.is_list(v), "'auto', integer >= 1, or a list of device ids")
+    _check(trainer, "trainer.", "deterministic", lambda v: isinstance(v, bool) or v == "warn", "true/false/warn")
+    if trainer.get("sync_batchnorm") and trainer.get("accelerator") == "cpu":
+        raise ConfigError("trainer.sync_batchnorm=true with trainer.accelerator=cpu: SyncBatchNorm works on GPUs "
+                          "only; pass trainer.sync_batchnorm=false for DDP on CPU processes")
+
+
+def check_data(data: DictConfig | None) -> None:
+    """The ``data`` node: modality, sizes, split settings, loader settings."""
+    if data is None:
+        return
+    _check(data, "data.", "modality", lambda v: v in MODALITIES, f"one of {', '.join(MODALITIES)}")
+    _check(data, "data.", "output_size",
+           lambda v: _is_int(v) and v >= MIN_OUTPUT_SIZE and v % OUTPUT_SIZE_MULTIPLE == 0,
+           f"integer >= {MIN_OUTPUT_SIZE} divisible by {OUTPUT_SIZE_MULTIPLE} (the nets down-sample by 4)")
+    _check(data, "data.", "batch_size", _int_at_least(1), "integer >= 1")
+    _check(data, "data.", "num_workers", _int_at_least(0), "integer >= 0")
+    _check(data, "data.", "split", lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}")
+    _check(data, "data.", "n_folds", _int_at_least(2), "integer >= 2")
+    if "fold" in data:
+        n_folds = data.get("n_folds", 5)
+        _check(data, "data.", "fold", lambda v: _is_int(v) and _is_int(n_folds) and 0 <= v < n_folds,
+               f"integer in [0, data.n_folds={n_folds})")
+    _check(data, "data.", "val_fraction", lambda v: _is_number(v) and 0 <= v < 1, "number in [0, 1)")
+    _check(data, "data.", "seed", _is_int, "integer")
+    _check(data, "data.", "augment", lambda v: isinstance(v, bool), "true or false")
+    _check(data, "data.", "cache", lambda v: v in CACHES, "memory, disk or null")
+    _check(data, "data.", "root", lambda v: isinstance(v, str | Path), "a folder path")
+
+
+def check_representation(rep: DictConfig | None) -> None:
+    """The ``representation`` node: T > 0, sigma kind, max_width_px > 0."""
+    if rep is None:
+        return
+    _check(rep, "representation.", "T", lambda v: _is_number(v) and v > 0, "number > 0")
+    _check(rep, "representation.", "sigma", lambda v: v in SIGMAS, f"one of {', '.join(SIGMAS)}")
+    _check(rep, "representation.", "max_width_px", lambda v: _is_number(v) and v > 0, "number > 0 (pixels)")
+
+
+def check_module(module: DictConfig | None) -> None:
+    """The ``module`` node: decoder and metric settings, learning rate."""
+    if module is None:
+        return
+    _check(module, "module.", "top_k", _int_at_least(1), "integer >= 1")
+    _check(module, "module.", "min_distance", _int_at_least(1), "integer >= 1 (pixels)")
+    _check(module, "module.", "threshold", _is_number, "number (q threshold)")
+    _check(module, "module.", "smooth_sigma", lambda v: _is_number(v) and v >= 0, "number >= 0 (pixels)")
+    _check(module, "module.", "jaw_ratio", lambda v: _is_number(v) and v > 0, "number > 0")
+    _check(module, "module.", "angle_threshold_deg", lambda v: _is_number(v) and 0 < v <= 90, "degrees in (0, 90]")
+    _check(module, "module.", "iou_threshold", lambda v: _is_number(v) and 0 <= v < 1, "number in [0, 1)")
+    optimizer = module.get("optimizer") if "optimizer" in module else None
+    if isinstance(optimizer, DictConfig):
+        _check(optimizer, "module.optimizer.", "lr", lambda v: _is_number(v) and v > 0, "number > 0")
+
+
+def check_train_config(cfg: DictConfig) -> None:
+    """Validate a composed ``train`` / ``eval`` config; raise `ConfigError` on the first bad value.
+
+    Checks ``seed``, ``ckpt_path`` (a string or null) and the ``trainer``, ``data``, ``representation``
+    and ``module`` nodes (see the ``check_*`` functions). It reads values only; nothing is instantiated.
+    """
+    check_required(cfg, ("ckpt_path",))
+    _check(cfg, "", "seed", _is_int, "integer")
+    _check(cfg, "", "ckpt_path", lambda v: v is None or isinstance(v, str), "a checkpoint path, 'last' or null")
+    check_data(cfg.get("data"))
+    check_trainer(cfg.get("trainer"))
+    check_representation(cfg.get("representation"))
+    check_module(cfg.get("module"))
+
+
+def check_required(cfg: DictConfig, keys: tuple[str, ...]) -> None:
+    """Raise `ConfigError` for a mandatory key (``???`` in the YAML) that the command line did not set."""
+    for key in keys:
+        if key in cfg.keys() and OmegaConf.is_missing(cfg, key):
+            raise ConfigError(f"{key} is required: pass {key}=FILE on the command line")
+
+
+def check_predict_config(cfg: DictConfig) -> None:
+    """Validate an ``effgrasp-predict`` config: the checkpoint, k, depth_scale, max_pixels, crop_size."""
+    check_required(cfg, ("ckpt_path",))
+    _check(cfg, "", "k", _int_at_least(1), "integer >= 1")
+    _check(cfg, "", "depth_scale", lambda v: _is_number(v) and v > 0, "number > 0 (metres per stored unit)")
+    _check(cfg, "", "max_pixels", _int_at_least(1), "integer >= 1")
+    _check(cfg, "", "crop_size", lambda v: v is None or (_is_int(v) and v >= 1), "integer >= 1 or null")
+    _check(cfg, "", "threshold", lambda v: v is None or _is_number(v), "number or null")
+
+
+def check_export_config(cfg: DictConfig) -> None:
+    """Validate an ``effgrasp-export`` config: the checkpoint, opset, atol."""
+    check_required(cfg, ("ckpt_path", "out"))
+    _check(cfg, "", "opset", _int_at_least(9), "integer >= 9")
+    _check(cfg, "", "atol", lambda v: _is_number(v) and v > 0, "number > 0")
+
+
+def finished_metrics(output_dir: Path) -> dict | None:
+    """The ``metrics.json`` of ``output_dir`` when it records a finished (not failed) run, else None."""
+    path = output_dir / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        payload = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(payload, dict) or payload.get("failed"):
+        return None
+    return payload
+
+
+def check_run_dir(output_dir: Path, ckpt_path: str | None) -> None:
+    """Refuse to start a fresh training run in a folder that holds another run's results.
+
+    A finished ``metrics.json`` or a ``checkpoints/last.ckpt`` (an interrupted run) is overwritten only when
+    the run resumes it (``ckpt_path=last`` or an explicit checkpoint path); a failed run's record is not
+    protected.
+    """
+    if ckpt_path not in (None, "", "null"):
+        return
+    if finished_metrics(output_dir) is not None:
+        raise RunDirError(f"{output_dir / 'metrics.json'}: this run directory holds a finished run; "
+                          "choose another hydra.run.dir, or pass ckpt_path=last to resume it")
+    last = output_dir / "checkpoints" / "last.ckpt"
+    if last.is_file():
+        raise RunDirError(f"{last}: this run directory holds an interrupted run; pass ckpt_path=last to "
+                          "resume it, or choose another hydra.run.dir")
+
+
+def preflight_samples(datamodule: Any) -> int:
+    """Decode every sample of the train / val / test parts once, before fitting; returns how many.
+
+    A damaged file then stops the run with its `effgrasp.data.DatasetError` (naming the file) before the
+    first epoch instead of in the middle of one. Done only with ``cache="memory"`` and ``num_workers=0``
+    (the defaults), where it costs nothing extra: the decoded arrays land in the cache that the first epoch
+    would fill anyway. Otherwise it returns 0 and damaged files surface when they are first read.
+    """
+    if getattr(datamodule, "cache", None) != "memory" or getattr(datamodule, "num_workers", 1) != 0:
+        return 0
+    indices = datamodule.indices
+    readers = {"train": datamodule.train_dataset, "val": datamodule.eval_dataset,
+               "test": datamodule.test_dataset}
+    seen = 0
+    for part, reader in readers.items():
+        for index in indices.get(part, []):
+            reader.read(index)
+            seen += 1
+    return seen

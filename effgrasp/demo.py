@@ -1,0 +1,160 @@
+"""``make demo``: the whole job on the built-in synthetic scenes, on a CPU, in minutes.
+
+    python -m effgrasp.demo [epochs=12] [scenes_train=400] [output_size=160] ...
+
+1. Generates pybullet scenes (`effgrasp.synth.generate_scenes`) of the training object families and of
+   unseen test objects under ``data_dir`` (reused when a previous run made them with the same settings).
+2. Trains ``model`` (default ``effgrasp_lite``) with `effgrasp.train.train` on ``data=synthetic``: the
+   checkpoint is chosen on val (held-out scenes of the training objects); the test part is the
+   unseen-object scenes, evaluated once.
+3. Re-evaluates that checkpoint on the test scenes with simulated grasp trials of every top-1 grasp
+   (`effgrasp.eval.evaluate` with ``sgt=true``).
+4. Writes into its run directory ``metrics.json``, ``results.md`` and, for a few test scenes, PNGs of the
+   input, the predicted q / angle / width maps and the top grasp; prints where they are.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra import compose
+from omegaconf import DictConfig, OmegaConf
+
+from effgrasp.config import CONF_DIR, git_commit, load_checkpoint, run_entry_point, write_json
+
+log = logging.getLogger("effgrasp.demo")
+
+
+def ensure_scenes(out: Path, scenes: int, res: int, seed: int, objects: str) -> Path:
+    """Generate ``scenes`` scenes into ``out`` unless a previous run left the same set there."""
+    from effgrasp.synth import generate_scenes
+
+    settings = {"scenes": scenes, "res": res, "seed": seed, "objects": objects}
+    manifest = out / "manifest.json"
+    if manifest.is_file() and json.loads(manifest.read_text()) == settings:
+        log.info("reusing %d %s scenes in %s", scenes, objects, out)
+        return out
+    started = time.time()
+    generate_scenes(out, scenes=scenes, res=res, seed=seed, objects=objects)
+    write_json(manifest, settings)
+    log.info("generated %d %s scenes in %.0f s", scenes, objects, time.time() - started)
+    return out
+
+
+def train_overrides(cfg: DictConfig, run_dir: Path) -> list[str]:
+    """The train config overrides of the demo run."""
+    return [
+        "data=synthetic",
+        f"data.root={Path(cfg.data_dir) / 'train'}",
+        f"data.test_root={Path(cfg.data_dir) / 'test'}",
+        f"data.output_size={cfg.output_size}",
+        f"data.batch_size={cfg.batch_size}",
+        f"model={cfg.model}",
+        f"trainer.max_epochs={cfg.epochs}",
+        f"++trainer.max_time={cfg.max_time}",
+        f"seed={cfg.seed}",
+        f"paths.output_dir={run_dir / 'train'}",
+        *cfg.train_overrides,
+    ]
+
+
+def save_figures(ckpt: str, data_dir: Path, run_dir: Path, count: int) -> list[Path]:
+    """PNGs of input, predicted maps and top grasp for the first ``count`` test scenes."""
+    from effgrasp.data.jacquard import JacquardDataset
+    from effgrasp.representation import decode
+    from effgrasp.viz import figure_maps
+
+    net, info = load_checkpoint(ckpt)
+    data = info["data"]
+    module = info["module"]
+    dataset = JacquardDataset(root=data_dir / "test", output_size=data["output_size"], modality=data["modality"],
+                              representation=hydra.utils.instantiate(info["representation"]))
+    paths = []
+    for index in range(min(count, len(dataset))):
+        item = dataset[index]
+        with torch.no_grad():
+            maps = net(item["image"][None])
+        grasps = decode(maps, k=1, min_distance=module["min_distance"], threshold=module["threshold"],
+                        smooth_sigma=module["smooth_sigma"], max_width_px=module["max_width_px"],
+                        jaw_ratio=module["jaw_ratio"])[0]
+        figure = figure_maps(item["image"].numpy(), {k: maps[k][0, 0].numpy() for k in maps},
+                             {k: item[k][0].numpy() for k in ("q", "cos", "sin", "width")},
+                             grasps.numpy(), item["polygons"].numpy(), module["max_width_px"],
+                             title=Path(dataset.read(index).path).parent.name)
+        path = run_dir / f"test_scene_{index}.png"
+        figure.savefig(path, dpi=80)
+        paths.append(path)
+    return paths
+
+
+def results_table(metrics: dict, goals: dict[str, float]) -> str:
+    """A small Markdown table of the demo's figures."""
+    test, val = metrics["test"], metrics["val"]
+    rows = [
+        ("val top-1 (held-out scenes, training objects)", val.get("acc"), None),
+        ("test top-1 (unseen objects)", test.get("acc"), goals["acc"]),
+        ("test top-5 (unseen objects)", test.get("acc_topk"), None),
+        ("test SGT success of top-1 (unseen objects)", test.get("sgt"), goals["sgt"]),
+    ]
+    lines = ["| figure | value | goal |", "| --- | --- | --- |"]
+    for name, value, goal in rows:
+        shown = "n/a" if value is None else f"{100 * value:.1f} %"
+        lines.append(f"| {name} | {shown} | {'' if goal is None else f'≥ {100 * goal:.0f} %'} |")
+    n = metrics["n"]
+    lines += ["", f"Scenes: {n.get('train')} train, {n.get('val')} val, {n.get('test')} test (unseen objects). "
+              f"Parameters: {metrics['params']:,}. Wall time: {metrics['seconds']:.0f} s."]
+    return "\n".join(lines) + "\n"
+
+
+def demo(cfg: DictConfig) -> dict:
+    """Run the quickstart; returns the ``metrics.json`` payload."""
+    from effgrasp.eval import evaluate
+    from effgrasp.train import train
+
+    started = time.time()
+    run_dir = Path(cfg.paths.output_dir)
+    data_dir = Path(cfg.data_dir)
+    ensure_scenes(data_dir / "train", cfg.scenes_train, cfg.res, cfg.seed, "train")
+    ensure_scenes(data_dir / "test", cfg.scenes_test, cfg.res, cfg.seed + 1, "test")
+
+    trained = train(compose(config_name="train", overrides=train_overrides(cfg, run_dir)))
+    ckpt = trained["checkpoint"] or str(run_dir / "train" / "checkpoints" / "last.ckpt")
+    eval_cfg = compose(config_name="eval", overrides=[
+        f"ckpt_path={ckpt}", "data=synthetic", f"data.root={data_dir / 'train'}",
+        f"data.test_root={data_dir / 'test'}", "split=test", "sgt=true", f"paths.output_dir={run_dir / 'eval'}"])
+    evaluated = evaluate(eval_cfg)
+    figures = save_figures(ckpt, data_dir, run_dir, int(cfg.figures))
+
+    metrics = {
+        "val": trained["val"],
+        "test": {**trained["test"], "sgt": evaluated["test"].get("sgt")},
+        "n": trained["n"],
+        "params": trained["params"],
+        "checkpoint": ckpt,
+        "overrides": train_overrides(cfg, run_dir),
+        "commit": git_commit(),
+        "seconds": round(time.time() - started, 1),
+    }
+    write_json(run_dir / "metrics.json", metrics)
+    (run_dir / "results.md").write_text("# effgrasp demo\n\n" + results_table(metrics, {"acc": 0.85, "sgt": 0.80}))
+    print(f"\nDemo finished in {metrics['seconds']:.0f} s. Results in {run_dir}:")
+    for name in ["metrics.json", "results.md", *(p.name for p in figures)]:
+        print(f"  {run_dir / name}")
+    print()
+    print((run_dir / "results.md").read_text())
+    return metrics
+
+
+@hydra.main(config_path=CONF_DIR, config_name="demo", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    OmegaConf.resolve(cfg)
+    run_entry_point("effgrasp-demo", demo, cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+"""The paper-reproduction sweeps compose and expand as documented; the table builder and plot are exact."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+from compose import CONF_DIR
+from hydra import compose, initialize_config_dir
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+import effgrasp.config  # noqa: F401  (registers the ``channels`` resolver)
+from effgrasp.config import count_parameters
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from experiments import paper  # noqa: E402
+from experiments.model_size import measure  # noqa: E402
+from experiments.plot_scale_factor import plot_scale_factor  # noqa: E402
+from experiments.tables import build_table, find_jobs, main, varying_keys  # noqa: E402
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "sweeps"
+TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "trainer.max_epochs=1",
+        "++trainer.limit_train_batches=2", "++trainer.limit_val_batches=1"]
+# experiment -> number of jobs of its sweep (the cartesian product of hydra.sweeper.params)
+# `launcher=X` once conf/train.yaml lists `- launcher: null` in its defaults; `+launcher=X` before that.
+LAUNCHER_KEY = "launcher" if "- launcher:" in (CONF_DIR / "train.yaml").read_text() else "+launcher"
+SWEEP_SIZES = {"cornell_iw": 3 * 5, "cornell_ow": 3 * 5, "jacquard": 3, "ablation": 4 * 3,
+               "scale_factor": 5 * 2 * 5, "model_size": 3}
+
+
+def compose_with_hydra(overrides: list[str]) -> DictConfig:
+    """``conf/train.yaml`` with ``overrides``, including the ``hydra`` node (sweeper, launcher, choices)."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides, return_hydra_config=True)
+
+
+def sweep_jobs(cfg: DictConfig, arguments: list[str] = ()) -> list[list[str]]:
+    """The jobs Hydra's basic sweeper would launch: ``hydra.sweeper.params`` plus command-line sweeps."""
+    params = [f"{key}={value}" for key, value in (cfg.hydra.sweeper.params or {}).items()]
+    overrides = OverridesParser.create().parse_overrides([*params, *arguments])
+    return BasicSweeper.split_arguments(overrides, None)[0]
+
+
+def test_every_experiment_has_an_expected_sweep_size():
+    assert {p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")} == set(SWEEP_SIZES)
+
+
+@pytest.mark.parametrize("experiment", sorted(SWEEP_SIZES))
+def test_experiment_sweep_expands_to_the_documented_jobs(experiment):
+    cfg = compose_with_hydra([f"experiment={experiment}", *TINY])
+    assert cfg.task_name == experiment
+    jobs = sweep_jobs(cfg)
+    assert len(jobs) == SWEEP_SIZES[experiment]
+    assert len({tuple(job) for job in jobs}) == len(jobs)
+    # a command-line value replaces the swept one (how reproduce-smoke keeps one fold / fewer seeds)
+    if "data.fold" in cfg.hydra.sweeper.params:
+        assert len(sweep_jobs(cfg, ["data.fold=0"])) == SWEEP_SIZES[experiment] // 5
+
+
+def distinct_settings(jobs: list[list[str]]) -> list[list[str]]:
+    """The jobs with the replicate keys (seed, fold) dropped, deduplicated."""
+    kept = {tuple(o for o in job if not o.startswith(("seed=", "data.fold="))) for job in jobs}
+    return [list(job) for job in sorted(kept)]
+
+
+@pytest.mark.parametrize("experiment", sorted(SWEEP_SIZES))
+def test_every_swept_setting_instantiates(experiment):
+    base = compose_with_hydra([f"experiment={experiment}", *TINY])
+    for job in distinct_settings(sweep_jobs(base)):
+        cfg = compose_with_hydra([f"experiment={experiment}", *TINY, *job])
+        net = instantiate(cfg.model)
+        encoder = instantiate(cfg.representation)
+        values = dict(o.lstrip("+").split("=", 1) for o in job)
+        assert cfg.data.root.endswith("synthetic/train") and cfg.trainer.limit_train_batches == 2
+        if experiment == "ablation":
+            setting = values["experiment/ablation_setting"]
+            assert type(encoder).__name__ == ("RectangleEncoder" if setting == "no_ggr" else "GaussianEncoder")
+            assert cfg.model.rfbm == (setting != "no_rfbm") and cfg.model.mdafn == (setting != "no_mdafn")
+            assert cfg.data.split == "image" and cfg.data.modality == "rgbd"
+        if experiment == "scale_factor":
+            assert encoder.T == int(values["representation.T"]) and encoder.sigma == values["representation.sigma"]
+            assert cfg.data.split == "object"
+        if experiment.startswith("cornell") or experiment == "jacquard":
+            assert cfg.model.in_channels == {"d": 1, "rgb": 3, "rgbd": 4}[values["data.modality"]]
+        if experiment == "cornell_iw":
+            assert cfg.data.split == "image"
+        if experiment == "cornell_ow":
+            assert cfg.data.split == "object"
+        if experiment == "model_size":
+            assert cfg.latency.repeats > 0 and count_parameters(net) > 0
+
+
+def test_ablation_columns_are_the_papers_settings():
+    """The four columns of the paper's settings table, read from its check marks."""
+    assert paper.ABLATION == {(False, True, True): 97.8, (True, False, True): 94.4,
+                              (True, True, False): 96.6, (True, True, True): 98.9}
+
+
+@pytest.mark.parametrize("launcher,target", [
+    ("joblib", "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"),
+    ("submitit_local", "hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher"),
+    ("submitit_slurm", "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"),
+])
+def test_launchers_select_the_hydra_plugin(launcher, target):
+    cfg = compose_with_hydra([f"{LAUNCHER_KEY}={launcher}", "experiment=ablation", "trainer=ddp"])
+    assert cfg.hydra.launcher._target_ == target
+    assert len(sweep_jobs(cfg)) == SWEEP_SIZES["ablation"]
+
+
+def test_varying_keys_are_the_swept_setting_keys():
+    jobs = find_jobs([FIXTURES / "ablation"])
+    assert varying_keys(jobs) == ["experiment/ablation_setting"]
+    assert varying_keys(jobs, exclude=()) == ["experiment/ablation_setting", "seed"]
+
+
+EXPECTED_ABLATION = """\
+# Impact of the network settings (ablation)
+
+| Setting | GGR | RFBM | MDAFN | Ours | Paper | Runs |
+|---|---|---|---|---|---|---|
+| no GGR |  | ✓ | ✓ | 55.0 ± 7.1 | 97.8 | 2 |
+| no RFBM | ✓ |  | ✓ | 70.0 | 94.4 | 1 + 1 failed |
+| no MDAFN | ✓ | ✓ |  | 75.0 | 96.6 | 1 + 1 failed |
+| all | ✓ | ✓ | ✓ | 85.0 ± 7.1 | 98.9 | 2 |
+
+- Test top-1 accuracy (%) of the val-selected checkpoint, mean ± std over seeds; paper: Cao et al., settings table (image-wise Cornell, RGB-D), whose columns are these rows.
+
+Failed runs (2):
+- `ablation/5` (experiment/ablation_setting=no_rfbm seed=1 experiment=ablation data=synthetic model=effgrasp_lite): no metrics.json (the job raised or did not finish)
+- `ablation/7` (experiment/ablation_setting=no_mdafn seed=1 experiment=ablation data=synthetic model=effgrasp_lite): failed: RuntimeError: out of memory
+"""
+
+
+def test_ablation_table_from_fixture_is_exact(tmp_path):
+    """Fixture test accuracies: all 0.9/0.8, no GGR 0.5/0.6, no RFBM 0.7/(no metrics.json), no MDAFN
+    0.75/(failed: true) → means 85, 55, 70, 75 %, sample std sqrt(2·5²/1) = 7.07 for the pairs."""
+    table = build_table("ablation", [FIXTURES / "ablation"])
+    assert table.markdown() == EXPECTED_ABLATION
+    paths = table.write(tmp_path, "ablation")
+    assert [p.name for p in paths] == ["ablation.md", "ablation.csv", "ablation.tex"]
+    records = list(csv.DictReader(io.StringIO(paths[1].read_text())))
+    assert [(r["setting"], r["mean"], r["runs"], r["failed"], r["paper"]) for r in records] == [
+        ("no GGR", "55.0000", "2", "0", "97.8000"), ("no RFBM", "70.0000", "1", "1", "94.4000"),
+        ("no MDAFN", "75.0000", "1", "1", "96.6000"), ("all", "85.0000", "2", "0", "98.9000")]
+    assert float(records[0]["std"]) == pytest.approx(7.0711, abs=1e-4) and records[1]["std"] == ""
+    latex = paths[2].read_text()
+    assert "no GGR &  & \\checkmark & \\checkmark & 55.0 $\\pm$ 7.1 & 97.8 & 2\\\\" in latex
+
+
+EXPECTED_SCALE_FACTOR = """\
+# Accuracy (%) against the Gaussian scale factor T
+
+| T | σ = T px (ours) | σ = T px runs | σ = size / T (ours) | σ = size / T runs | Paper |
+|---|---|---|---|---|---|
+| 4 | 65.0 ± 7.1 | 2 | 55.0 | 1 | n/r |
+| 16 | 85.0 ± 7.1 | 2 | 85.0 | 1 + 1 failed | 97.8 (best) |
+
+- Test top-1 accuracy (%) of the val-selected checkpoint, mean ± std over folds/seeds.
+- Paper: only the best point is given as a number (97.8 at T = 16, object-wise Cornell); the others are only drawn in its figure (n/r: not reported numerically), and it does not say whether σ is T pixels or the rectangle size / T.
+
+Failed runs (1):
+- `scale_factor/6` (representation.T=16 representation.sigma=relative data.fold=1 experiment=scale_factor data=synthetic): no metrics.json (the job raised or did not finish)
+"""
+
+
+def test_scale_factor_table_and_plot_from_fixture(tmp_path):
+    assert build_table("scale_factor", [FIXTURES / "scale_factor"]).markdown() == EXPECTED_SCALE_FACTOR
+    png = plot_scale_factor([FIXTURES / "scale_factor"], tmp_path / "figure" / "scale_factor.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert matplotlib.image.imread(png).shape[0] > 100
+
+
+def test_model_size_measures_and_tabulates(tmp_path):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[
+            "experiment=model_size", "model=ggcnn2", "data.output_size=32", "latency.warmup=1",
+            "latency.repeats=3", f"paths.output_dir={tmp_path / 'model_size' / '0'}"])
+    metrics = measure(cfg)
+    assert metrics["params"] == count_parameters(instantiate(cfg.model))
+    assert metrics["latency_ms"] > 0 and metrics["latency"]["input_shape"] == [1, 4, 32, 32]
+    saved = json.loads((tmp_path / "model_size" / "0" / "metrics.json").read_text())
+    assert saved["params"] == metrics["params"]
+    table = build_table("model_size", [tmp_path / "model_size"])
+    # no .hydra/ here: the model name comes from metrics.json's class name
+    assert table.rows[0][:2] == ["GGCNN2", f"{metrics['params'] / 1e3:.1f} k"]
+
+
+def test_tables_cli_reports_a_missing_directory(tmp_path, capsys):
+    assert main(["ablation", str(tmp_path / "absent")]) == 2
+    assert "no such sweep directory" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reproduce_smoke_writes_the_tables_and_figure(tmp_path):
+    from experiments.reproduce_smoke import reproduce_smoke
+
+    written = reproduce_smoke(tmp_path, seeds="0", folds="0")
+    assert {"ablation.md", "ablation.csv", "scale_factor.md", "scale_factor.csv", "scale_factor.png"} <= set(written)
+    rows = [line for line in written["ablation.md"].read_text().splitlines() if line.startswith("| ")][1:]
+    assert [row.split(" | ")[0].lstrip("| ") for row in rows] == ["no GGR", "no RFBM", "no MDAFN", "all"]
+    scale_rows = [line for line in written["scale_factor.md"].read_text().splitlines() if line.startswith("| ")][1:]
+    assert [row.split(" | ")[0].lstrip("| ") for row in scale_rows] == ["4", "8", "16", "32", "64"]
