@@ -69,7 +69,7 @@ def _reference_encode(polygons: np.ndarray, shape: tuple[int, int], T: float = 1
         dx, dy = xs - cx, ys - cy
         u = dx * math.cos(a) - dy * math.sin(a)
         v = dx * math.sin(a) + dy * math.cos(a)
-        inside = (np.abs(u) <= length / 2) & (np.abs(v) <= jaw / 2)
+        inside = (np.abs(u) <= length / 2 + 1e-4) & (np.abs(v) <= jaw / 2 + 1e-4)  # the encoder's border rule
         g = np.where(inside, np.exp(-(u**2 + v**2) / (2 * T**2)), 0.0)
         np.maximum(q[y0:y1, x0:x1], g, out=q[y0:y1, x0:x1])
     return q

@@ -17,7 +17,7 @@ res: 300
 # Network input side (scenes are resized res -> output_size).
 output_size: 160
 model: effgrasp_lite
-epochs: 12
+epochs: 6
 batch_size: 8
 # Hard cap on the training time (Lightning's max_time, DD:HH:MM:SS).
 max_time: "00:00:09:00"

@@ -38,11 +38,22 @@ def _success_batch(
     Returns:
         ``(B, k)`` bool tensor.
     """
-    iou = polygon_iou(grasps_to_polygons(pred[..., :5])[:, :, None], gt[:, None])  # (B, k, N)
+    pred_poly = grasps_to_polygons(pred[..., :5])  # (B, k, 4, 2)
     gt_angle = polygons_to_grasps(gt)[..., 2]  # (B, N)
     angle_ok = angle_difference(pred[..., 2, None], gt_angle[:, None, :]) < math.radians(angle_threshold_deg)
-    hit = (iou > iou_threshold) & angle_ok & valid[:, None, :]
-    return hit.any(dim=2) & (pred[..., 5] > 0)
+    # Only pairs that pass the angle test and whose circumscribed circles meet can have IoU > 0 there;
+    # the exact IoU is computed for those pairs alone (the others are 0 or do not count).
+    centre_p, centre_g = pred_poly.mean(dim=2), gt.mean(dim=2)  # (B, k, 2), (B, N, 2)
+    radius_p = (pred_poly - centre_p[:, :, None]).norm(dim=-1).amax(dim=-1)  # (B, k)
+    radius_g = (gt - centre_g[:, :, None]).norm(dim=-1).amax(dim=-1)  # (B, N)
+    distance = (centre_p[:, :, None] - centre_g[:, None, :]).norm(dim=-1)  # (B, k, N)
+    near = distance < radius_p[:, :, None] + radius_g[:, None, :]
+    candidate = angle_ok & near & valid[:, None, :] & (pred[..., 5] > 0)[:, :, None]
+    bi, ki, ni = candidate.nonzero(as_tuple=True)
+    hit = torch.zeros_like(candidate)
+    if bi.numel():
+        hit[bi, ki, ni] = polygon_iou(pred_poly[bi, ki], gt[bi, ni]) > iou_threshold
+    return hit.any(dim=2)
 
 
 def grasp_success(

@@ -32,8 +32,8 @@ from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
 from effgrasp.data.transforms import SampleTransform
-from effgrasp.geometry import grasps_to_polygons
 from effgrasp.representation import decode
+from effgrasp.viz import draw_grasps, save_maps
 
 log = logging.getLogger("effgrasp.predict")
 
@@ -190,45 +190,6 @@ def grasp_records(grasps: torch.Tensor, matrix: np.ndarray) -> list[dict]:
             "score": score,
         })
     return records
-
-
-def draw_grasps(image: np.ndarray, records: list[dict]) -> np.ndarray:
-    """The grasps drawn on an (H, W, 3) uint8 image: jaws red, opening edges green, best thicker."""
-    canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR).copy()
-    thickness = max(1, round(max(image.shape[:2]) / 300))
-    for rank, rec in enumerate(records):
-        row = torch.tensor([[rec["cx"], rec["cy"], math.radians(rec["angle_deg"]), rec["length_px"], rec["jaw_px"]]])
-        corners = grasps_to_polygons(row)[0].numpy()
-        p = [tuple(int(round(v)) for v in c) for c in corners]
-        width = thickness * (2 if rank == 0 else 1)
-        cv2.line(canvas, p[0], p[1], (0, 200, 0), width)
-        cv2.line(canvas, p[2], p[3], (0, 200, 0), width)
-        cv2.line(canvas, p[1], p[2], (0, 0, 255), width)
-        cv2.line(canvas, p[3], p[0], (0, 0, 255), width)
-    return canvas
-
-
-def save_maps(path: Path, maps: dict[str, torch.Tensor], max_width_px: float) -> None:
-    """A PNG with the q, angle (½·atan2(sin, cos), degrees) and width (network pixels) maps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    q = maps["q"][0, 0].numpy()
-    angle = np.degrees(0.5 * np.arctan2(maps["sin"][0, 0].numpy(), maps["cos"][0, 0].numpy()))
-    width = maps["width"][0, 0].numpy() * max_width_px
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
-    for ax, (title, data, cmap, lim) in zip(axes, [("quality q", q, "jet", (0, 1)),
-                                                   ("angle (deg)", angle, "hsv", (-90, 90)),
-                                                   ("opening (px)", width, "jet", (0, max_width_px))], strict=True):
-        shown = ax.imshow(data, cmap=cmap, vmin=lim[0], vmax=lim[1])
-        ax.set_title(title)
-        ax.axis("off")
-        fig.colorbar(shown, ax=ax, fraction=0.046)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
 
 
 def out_files(out: Path, stem: str) -> list[Path]:

@@ -78,10 +78,14 @@ def error_line(result: dict, name: str) -> str:
 
 
 def write_checkpoint(path: Path, modality: str = "rgbd", size: int = 96) -> Path:
-    """An effgrasp checkpoint of an untrained EffGraspNet-lite, made without training (weights-only loadable)."""
+    """An effgrasp checkpoint of an untrained EffGraspNet-lite (seeded, q head biased positive), made without
+    training; loadable with ``weights_only=True`` like a trained one."""
     cfg = compose_config("train", ["model=effgrasp_lite", f"data.modality={modality}", f"data.output_size={size}"],
                          path.parent)
+    torch.manual_seed(0)
     net = instantiate(cfg.model)
+    with torch.no_grad():
+        net.heads.bias[0] += 1.0  # q > 0 everywhere, so every decoded peak is reported (score > 0)
     torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, "effgrasp": run_info(cfg)},
                path)
     return path

@@ -267,3 +267,64 @@ def test_decode_runs_without_grad() -> None:
     q = torch.rand(1, 1, 32, 32, requires_grad=True)
     maps = {"q": q, "cos": q * 0 + 1, "sin": q * 0, "width": q * 0 + 0.1}
     assert not decode(maps).requires_grad
+
+
+@pytest.mark.parametrize("sigma,T", [("pixels", 16.0), ("relative", 4.0)])
+def test_many_grasps_match_the_dense_definition(sigma: str, T: float) -> None:
+    """60 random grasps (some crossing the border): q is the maximum of the per-grasp formulas and every
+    pixel with a clear owner carries that owner's angle and width."""
+    rng = np.random.default_rng(5)
+    length = rng.uniform(8, 90, 60)
+    grasps = np.column_stack(
+        [rng.uniform(-10, 150, 60), rng.uniform(-10, 130, 60), rng.uniform(-1.6, 1.6, 60), length, length / 2]
+    )
+    maps = encode_gaussian(_polys(*map(tuple, grasps)), SHAPE, T=T, sigma=sigma)
+    refs = np.stack([_reference_gaussian(tuple(g), SHAPE, T, sigma) for g in grasps])  # (N, H, W)
+    # pixel centres within 1e-3 px of a rectangle side are on the border (inside or out by rounding)
+    border = np.zeros(SHAPE, dtype=bool)
+    for g in grasps:
+        u, v = _frame(tuple(g), SHAPE)
+        border |= (np.abs(np.abs(u) - g[3] / 2) < 1e-3) | (np.abs(np.abs(v) - g[4] / 2) < 1e-3)
+    assert border.sum() < 50
+    np.testing.assert_allclose(maps["q"].numpy()[~border], refs.max(axis=0)[~border], atol=1e-5)
+    top2 = np.sort(refs, axis=0)[-2:]
+    clear = (top2[1] - top2[0] > 1e-4) & (top2[1] > 0) & ~border
+    owner = refs.argmax(axis=0)[clear]
+    assert clear.sum() > 1000
+    np.testing.assert_allclose(maps["cos"].numpy()[clear], np.cos(2 * grasps[owner, 2]), atol=1e-6)
+    np.testing.assert_allclose(maps["width"].numpy()[clear], np.clip(grasps[owner, 3] / 150, 0, 1), atol=1e-6)
+
+
+def test_decode_breaks_an_exact_tie_by_the_surroundings() -> None:
+    """Two pixels with exactly the same q in one window: the one on the higher surroundings wins, once."""
+    q = torch.zeros(1, 1, 60, 60)
+    q[0, 0, 20:40, 20:40] = 0.3  # a raised block
+    q[0, 0, 30, 30] = 0.9  # inside the block
+    q[0, 0, 30, 19] = 0.9  # just outside it, same value, 11 px away: in the same window
+    maps = {"q": q, "cos": torch.ones_like(q), "sin": torch.zeros_like(q), "width": torch.full_like(q, 0.2)}
+    out = decode(maps, k=3, min_distance=12, threshold=0.5, smooth_sigma=0.0)
+    np.testing.assert_allclose(out[0, 0, :2].numpy(), [30.0, 30.0])
+    assert (out[0, 1:] == 0).all()
+    # far apart (beyond min_distance) both are peaks, the lower flat index first on equal scores
+    out = decode(maps, k=3, min_distance=5, threshold=0.5, smooth_sigma=0.0)
+    np.testing.assert_allclose(out[0, :2, :2].numpy(), [[19.0, 30.0], [30.0, 30.0]])
+
+
+def test_decode_smoothed_peaks_match_scipy_maximum_filter() -> None:
+    """Well separated bumps with distinct heights, smoothed: the same peaks as scipy's blur + maximum filter."""
+    rng = np.random.default_rng(2)
+    centres = [(float(x), float(y)) for x in range(15, 140, 30) for y in range(15, 120, 30)]
+    grasps = [(x + rng.uniform(-3, 3), y + rng.uniform(-3, 3), 0.3, 24.0, 24.0) for x, y in centres]
+    q = encode_gaussian(_polys(*grasps), SHAPE, T=5.0)["q"].numpy() * np.linspace(0.4, 1.0, SHAPE[1])[None]
+    maps = {"q": torch.from_numpy(q.astype(np.float32))[None, None]}
+    maps.update({key: torch.zeros_like(maps["q"]) for key in ("cos", "sin", "width")})
+    out = decode(maps, k=40, min_distance=8, threshold=0.1, smooth_sigma=2.0)[0]
+    s = ndimage.gaussian_filter(q.astype(np.float64), 2.0, mode="mirror", truncate=4.0)
+    peak = (s == ndimage.maximum_filter(s, size=17, mode="constant", cval=-np.inf)) & (s >= 0.1)
+    ys, xs = np.nonzero(peak)
+    order = np.argsort(-s[ys, xs], kind="stable")
+    found = out[out[:, 5] > 0]
+    np.testing.assert_array_equal(
+        found[:, :2].numpy(), np.stack([xs[order], ys[order]], 1).astype(np.float32)
+    )
+    np.testing.assert_allclose(found[:, 5].numpy(), s[ys[order], xs[order]], atol=1e-5)
