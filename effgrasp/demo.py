@@ -66,6 +66,7 @@ def train_overrides(cfg: DictConfig, run_dir: Path) -> list[str]:
 def save_figures(ckpt: str, data_dir: Path, run_dir: Path, count: int) -> list[Path]:
     """PNGs of input, predicted maps and top grasp for the first ``count`` test scenes."""
     from effgrasp.data.jacquard import JacquardDataset
+    from effgrasp.module import decode_settings
     from effgrasp.representation import decode
     from effgrasp.viz import figure_maps
 
@@ -79,9 +80,7 @@ def save_figures(ckpt: str, data_dir: Path, run_dir: Path, count: int) -> list[P
         item = dataset[index]
         with torch.no_grad():
             maps = net(item["image"][None])
-        grasps = decode(maps, k=1, min_distance=module["min_distance"], threshold=module["threshold"],
-                        smooth_sigma=module["smooth_sigma"], max_width_px=module["max_width_px"],
-                        jaw_ratio=module["jaw_ratio"])[0]
+        grasps = decode(maps, k=1, **decode_settings(module))[0]
         figure = figure_maps(item["image"].numpy(), {k: maps[k][0, 0].numpy() for k in maps},
                              {k: item[k][0].numpy() for k in ("q", "cos", "sin", "width")},
                              grasps.numpy(), item["polygons"].numpy(), module["max_width_px"],

@@ -19,6 +19,14 @@ from effgrasp.metrics import GraspSuccessRate
 from effgrasp.representation import decode
 
 MAP_KEYS = ("q", "cos", "sin", "width")
+# Decoder settings and their defaults, as `GraspModule` takes them and checkpoints save them.
+DECODE_DEFAULTS = {"min_distance": 10, "threshold": 0.1, "smooth_sigma": 2.0, "max_width_px": 150.0,
+                   "jaw_ratio": 0.5}
+
+
+def decode_settings(module_cfg: dict) -> dict:
+    """The `effgrasp.representation.decode` keyword arguments (less ``k``) of a saved module config."""
+    return {key: type(default)(module_cfg.get(key, default)) for key, default in DECODE_DEFAULTS.items()}
 
 
 def grasp_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], beta: float = 1.0) -> dict:

@@ -1,0 +1,20 @@
+# Cornell grasping dataset as distributed: folders 01..10 of pcdXXXX{r.png,d.tiff,cpos.txt,cneg.txt}.
+_target_: effgrasp.data.datamodule.GraspDataModule
+dataset:
+  _target_: effgrasp.data.cornell.CornellDataset
+  _partial_: true
+  crop: center
+  crop_size: 480
+root: ${paths.data_dir}/cornell
+modality: rgbd
+output_size: 300
+split: image
+n_folds: 5
+fold: 0
+val_fraction: 0.1
+seed: ${seed}
+batch_size: 8
+num_workers: 0
+augment: true
+cache: memory
+cache_dir: null

@@ -1,0 +1,20 @@
+# Jacquard dataset as distributed: <scene>/<n>_<scene>_{RGB.png,perfect_depth.tiff,stereo_depth.tiff,mask.png,grasps.txt}.
+# The paper trains Jacquard without augmentation.
+_target_: effgrasp.data.datamodule.GraspDataModule
+dataset:
+  _target_: effgrasp.data.jacquard.JacquardDataset
+  _partial_: true
+  depth: perfect
+root: ${paths.data_dir}/jacquard
+modality: rgbd
+output_size: 300
+split: object
+n_folds: 5
+fold: 0
+val_fraction: 0.1
+seed: ${seed}
+batch_size: 8
+num_workers: 0
+augment: false
+cache: memory
+cache_dir: null

@@ -1,0 +1,22 @@
+# The built-in synthetic scenes (effgrasp-synth), read by the Jacquard reader: Jacquard's on-disk format.
+# `root` holds the training object families; `test_root` (optional) scenes of unseen objects
+# (effgrasp-synth objects=test) that replace the held-out fold as the test part.
+_target_: effgrasp.data.datamodule.GraspDataModule
+dataset:
+  _target_: effgrasp.data.jacquard.JacquardDataset
+  _partial_: true
+  depth: perfect
+root: ${paths.data_dir}/synthetic/train
+test_root: ${paths.data_dir}/synthetic/test
+modality: rgbd
+output_size: 300
+split: image
+n_folds: 5
+fold: 0
+val_fraction: 0.15
+seed: ${seed}
+batch_size: 8
+num_workers: 0
+augment: true
+cache: memory
+cache_dir: null

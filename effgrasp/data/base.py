@@ -1,0 +1,184 @@
+"""Shared machinery of the dataset readers: sample index, caching, transform, targets, statistics."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from effgrasp.data import DatasetError
+from effgrasp.data.cache import ArrayCache
+from effgrasp.data.sample import MODALITY_CHANNELS, RawSample, network_input
+from effgrasp.data.transforms import SampleTransform
+
+logger = logging.getLogger("effgrasp.data")
+
+Representation = Callable[[torch.Tensor, tuple[int, int]], dict[str, torch.Tensor]]
+
+
+@dataclass
+class SampleRecord:
+    """What construction learns about one sample without decoding images (labels are parsed here)."""
+
+    rgb_path: Path
+    depth_path: Path | None
+    mask_path: Path | None
+    polygons: np.ndarray
+    negatives: np.ndarray
+    object_id: str
+    extra: dict = field(default_factory=dict)
+
+
+class GraspDataset(Dataset):
+    """Base class of the readers (``CornellDataset``, ``JacquardDataset``); not used directly.
+
+    Subclasses implement ``_discover() -> list[SampleRecord]`` (filling ``self.stats``), ``_decode(record)
+    -> dict(rgb, depth, mask)`` and set ``name`` and ``crop_size``.
+
+    Args:
+        root: dataset folder, laid out exactly as the dataset is distributed.
+        output_size: side ``S`` of the square output, pixels.
+        modality: ``"d"``, ``"rgb"`` or ``"rgbd"`` (channels ``[d, r, g, b]``).
+        representation: callable ``(polygons (N, 4, 2) tensor, (S, S)) -> dict(q, cos, sin, width)`` of
+            ``(S, S)`` tensors; ``None`` → ``effgrasp.representation.GaussianEncoder()``.
+        augment: random zoom / rotation / flip / translation (:mod:`effgrasp.data.transforms`).
+        cache: ``"memory"``, ``"disk"`` or ``None`` (:mod:`effgrasp.data.cache`).
+        cache_dir: folder of the disk cache.
+        seed: seed of the augmentation (item ``i`` at epoch ``e`` uses ``default_rng([seed, e, i])``).
+
+    Indexing: ``ds[i]`` (uses ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` returns the training item
+    ``{"image": (C, S, S), "q", "cos", "sin", "width": (1, S, S) float32, "polygons": (N, 4, 2) float32
+    in output pixels, "index": i}``; ``ds.read(i)`` the :class:`RawSample`.
+    """
+
+    name = "dataset"
+    layout = ""
+
+    def __init__(
+        self,
+        root: str | Path,
+        output_size: int = 300,
+        modality: str = "rgbd",
+        representation: Representation | None = None,
+        augment: bool = False,
+        cache: str | None = "memory",
+        cache_dir: str | Path | None = None,
+        seed: int = 0,
+        crop: str = "center",
+        crop_size: int | None = None,
+    ) -> None:
+        if modality not in MODALITY_CHANNELS:
+            raise ValueError(f"modality must be one of {sorted(MODALITY_CHANNELS)}, got {modality!r}")
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: dataset root does not exist (expected {self.layout})")
+        self.output_size = int(output_size)
+        self.modality = modality
+        if representation is None:
+            from effgrasp.representation import GaussianEncoder
+
+            representation = GaussianEncoder()
+        self.representation = representation
+        self.augment = augment
+        self.seed = int(seed)
+        self.epoch = 0
+        self.cache = ArrayCache(cache, cache_dir)
+        self.transform = SampleTransform(output_size, crop_size, crop, augment, seed)
+        self.stats: dict[str, int] = {}
+        records = self._discover()
+        if not records:
+            raise DatasetError(f"{self.root}: no labelled samples found (expected {self.layout})")
+        self.records = records
+        logger.info("%s", self.summary())
+
+    # --- subclass hooks -------------------------------------------------------------------------------
+    def _discover(self) -> list[SampleRecord]:
+        raise NotImplementedError
+
+    def _decode(self, record: SampleRecord) -> dict[str, np.ndarray | None]:
+        raise NotImplementedError
+
+    def summary(self) -> str:
+        """One line with the counts of ``self.stats`` (logged at construction)."""
+        counts = ", ".join(f"{key.replace('_', ' ')}: {value}" for key, value in self.stats.items())
+        return f"{self.name} at {self.root}: {counts}"
+
+    # --- public API -----------------------------------------------------------------------------------
+    @property
+    def needs_depth(self) -> bool:
+        return "d" in self.modality
+
+    @property
+    def needs_rgb(self) -> bool:
+        return "rgb" in self.modality
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of ``image``: 1 (d), 3 (rgb) or 4 (rgbd)."""
+        return MODALITY_CHANNELS[self.modality]
+
+    @property
+    def groups(self) -> list[str]:
+        """Object id of every index (all images of one object share it)."""
+        return [record.object_id for record in self.records]
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def _source_files(self, record: SampleRecord) -> list[Path]:
+        paths = [record.rgb_path]
+        if self.needs_depth and record.depth_path is not None:
+            paths.append(record.depth_path)
+        if record.mask_path is not None:
+            paths.append(record.mask_path)
+        return paths
+
+    def read(self, index: int) -> RawSample:
+        """The decoded sample ``index`` before any transform (arrays from the cache when present).
+
+        The RGB image (and the mask, where the dataset has one) is always decoded; depth only when the
+        modality uses it (``depth`` is None otherwise).
+        """
+        record = self.records[index]
+        arrays = self.cache.get(self._source_files(record), lambda: self._decode(record))
+        shapes = {k: a.shape[:2] for k, a in arrays.items() if a is not None}
+        if len(set(shapes.values())) > 1:
+            raise DatasetError(f"{record.depth_path or record.rgb_path}: image sizes differ {shapes}")
+        return RawSample(
+            rgb=arrays.get("rgb"),
+            depth=arrays.get("depth"),
+            mask=arrays.get("mask"),
+            polygons=record.polygons,
+            negatives=record.negatives,
+            object_id=record.object_id,
+            path=record.rgb_path,
+        )
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+        epoch, index = key if isinstance(key, tuple) else (self.epoch, key)
+        index = int(index)
+        raw = self.read(index)
+        warped = self.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, int(epoch))
+        polygons = torch.from_numpy(warped.polygons)
+        maps = self.representation(polygons, (self.output_size, self.output_size))
+        item = {"image": torch.from_numpy(network_input(warped.rgb, warped.depth, self.modality))}
+        for name in ("q", "cos", "sin", "width"):
+            item[name] = torch.as_tensor(maps[name], dtype=torch.float32).reshape(
+                1, self.output_size, self.output_size
+            )
+        item["polygons"] = polygons
+        item["index"] = index
+        return item
+
+
+def check_depth_shape(depth: np.ndarray, shape: tuple[int, ...], path: Path) -> None:
+    """Raise :class:`DatasetError` when a depth map's ``(H, W)`` differs from its RGB image's."""
+    if depth.shape[:2] != tuple(shape[:2]):
+        raise DatasetError(
+            f"{path}: depth has shape {depth.shape}, expected {tuple(shape[:2])} like its RGB image"
+        )

@@ -1,0 +1,334 @@
+"""``GraspDataModule``: splits (image-wise / object-wise k-fold, or all), loaders and collation.
+
+Splits (all deterministic given ``seed``):
+
+- ``"image"``: the samples are shuffled by ``seed`` and dealt into ``n_folds`` folds; test = fold
+  ``fold``; of the rest, ``val_fraction`` (rounded, at least 1 when ``val_fraction > 0``) is val, the
+  remainder train.
+- ``"object"``: the same over object groups (``dataset.groups``): every image of an object lands in one
+  part.  Val takes whole groups until it holds at least ``val_fraction`` of the remaining images.
+- ``"all"``: every sample is in ``indices["all"]`` (evaluation on a dataset a model never saw); the other
+  parts are empty.
+- ``test_root`` given (e.g. synthetic scenes of unseen objects): the test part is every sample of a second
+  reader over ``test_root``; no fold of ``root`` is held out, ``root`` is split into train and val only.
+  ``indices["test"]`` then indexes that second reader (``loader("test").dataset``).
+
+Three datasets are built from the one ``dataset`` factory: a training one with ``augment=augment`` and
+two eval ones (``augment=False``) sharing nothing but the files.  Loaders draw keys ``(epoch, index)``
+from :class:`EpochSampler` so that augmentation is reproducible in any worker: Lightning calls
+``set_epoch`` on the sampler every epoch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+
+SPLITS = ("image", "object", "all")
+PARTS = ("train", "val", "test", "all")
+
+
+def collate_grasps(items: Sequence[dict]) -> dict:
+    """Batch training items: stack ``image`` ``(B, C, S, S)`` and the maps ``(B, 1, S, S)``; ``polygons``
+    stays a list of ``B`` tensors ``(N_i, 4, 2)``; ``index`` becomes a ``(B,)`` int64 tensor."""
+    batch = {key: torch.stack([item[key] for item in items]) for key in ("image", "q", "cos", "sin", "width")}
+    batch["polygons"] = [item["polygons"] for item in items]
+    batch["index"] = torch.tensor([int(item["index"]) for item in items], dtype=torch.int64)
+    return batch
+
+
+class EpochSampler(Sampler):
+    """Yields ``(epoch, index)`` keys over ``indices``; shuffled by ``(seed, epoch)`` when ``shuffle``."""
+
+    def __init__(self, indices: Sequence[int], shuffle: bool = False, seed: int = 0) -> None:
+        self.indices = list(indices)
+        self.shuffle = shuffle
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        order = self.indices
+        if self.shuffle:
+            permutation = np.random.default_rng([self.seed, self.epoch]).permutation(len(order))
+            order = [order[k] for k in permutation]
+        return iter([(self.epoch, index) for index in order])
+
+
+class DistributedEpochSampler(DistributedSampler):
+    """`EpochSampler`'s keys dealt to ``num_replicas`` processes: rank ``r`` takes keys ``r, r + R, ...``.
+
+    Built by `GraspDataModule.loader` when its trainer runs several processes (DDP). Being a
+    ``DistributedSampler``, Lightning uses it as it is instead of wrapping the `EpochSampler` in its
+    ``DistributedSamplerWrapper``, which pads every part, val and test included, to a multiple of the
+    number of processes by repeating samples: a sum-reduced metric would count those twice.
+
+    ``pad=True`` (training) repeats the first keys so that every rank draws the same number (DDP needs
+    equal step counts); ``pad=False`` (val / test) draws every key exactly once over all ranks, so the
+    sum-reduced metric counts each sample once (ranks may then hold one key more or less).
+    """
+
+    def __init__(self, indices: Sequence[int], num_replicas: int, rank: int, shuffle: bool = False,
+                 seed: int = 0, pad: bool = False) -> None:
+        if not 0 <= rank < num_replicas:
+            raise ValueError(f"rank must be in [0, {num_replicas}), got {rank}")
+        self.keys = EpochSampler(indices, shuffle=shuffle, seed=seed)
+        self.num_replicas = int(num_replicas)
+        self.rank = int(rank)
+        self.shuffle = shuffle
+        self.seed = seed
+        self.pad = pad
+        self.drop_last = False
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        self.keys.set_epoch(epoch)
+
+    def _total(self) -> int:
+        n = len(self.keys)
+        return math.ceil(n / self.num_replicas) * self.num_replicas if self.pad else n
+
+    def __len__(self) -> int:
+        return len(range(self.rank, self._total(), self.num_replicas))
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        keys = list(self.keys)
+        while len(keys) < self._total():
+            keys += keys[: self._total() - len(keys)]
+        return iter(keys[self.rank : self._total() : self.num_replicas])
+
+
+def _deal(units: list, n_folds: int, fold: int) -> tuple[list, list]:
+    test = [u for k, u in enumerate(units) if k % n_folds == fold]
+    rest = [u for k, u in enumerate(units) if k % n_folds != fold]
+    return test, rest
+
+
+def split_indices(
+    groups: Sequence[str],
+    split: str = "image",
+    n_folds: int = 5,
+    fold: int = 0,
+    val_fraction: float = 0.1,
+    seed: int = 0,
+    hold_out_test: bool = True,
+) -> dict[str, list[int]]:
+    """Disjoint ``train`` / ``val`` / ``test`` (and ``all``) index lists (see the module docstring).
+
+    Args:
+        groups: object id of every sample (used by ``split="object"``).
+        hold_out_test: hold fold ``fold`` out as test; ``False`` leaves test empty (separate test data).
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    n = len(groups)
+    parts: dict[str, list[int]] = {"train": [], "val": [], "test": [], "all": list(range(n))}
+    if split == "all":
+        return parts
+    if not 0 <= fold < n_folds:
+        raise ValueError(f"fold must be in [0, {n_folds}), got {fold}")
+    rng = np.random.default_rng(seed)
+    if split == "image":
+        units = [[i] for i in rng.permutation(n).tolist()]
+    else:
+        names = sorted(set(groups))
+        members: dict[str, list[int]] = {name: [] for name in names}
+        for index, name in enumerate(groups):
+            members[name].append(index)
+        units = [members[names[k]] for k in rng.permutation(len(names)).tolist()]
+    test_units, rest_units = _deal(units, n_folds, fold) if hold_out_test else ([], units)
+    rest_size = sum(len(u) for u in rest_units)
+    wanted = math.ceil(val_fraction * rest_size - 1e-9) if val_fraction > 0 else 0
+    val_units: list[list[int]] = []
+    while rest_units and sum(len(u) for u in val_units) < wanted and len(rest_units) > 1:
+        val_units.append(rest_units.pop())
+    parts["test"] = sorted(i for u in test_units for i in u)
+    parts["val"] = sorted(i for u in val_units for i in u)
+    parts["train"] = sorted(i for u in rest_units for i in u)
+    return parts
+
+
+class GraspDataModule(L.LightningDataModule):
+    """Lightning DataModule over one dataset reader.
+
+    Args:
+        dataset: factory of the reader (``functools.partial`` / Hydra ``_partial_`` of ``CornellDataset``
+            or ``JacquardDataset`` holding the reader-specific args); called with the shared args.
+        root: dataset folder.
+        modality, output_size, representation, cache, cache_dir, seed: passed to the reader.
+        split: ``"image"``, ``"object"`` or ``"all"``; ``n_folds``, ``fold``, ``val_fraction``: see
+            :func:`split_indices`.
+        batch_size, num_workers: of every loader.
+        augment: augmentation of the train part (val / test / all never augment).
+            ``cache="memory"`` with ``num_workers > 0``: every worker decodes and keeps its own copy (the
+            workers are persistent, so it lasts across epochs); ``"disk"`` shares one cache across workers
+            and runs.  In the main process the train and eval readers share one memory cache.
+        test_root: optional folder of separate test data (same format); see the module docstring.
+    """
+
+    def __init__(
+        self,
+        dataset: Callable[..., Dataset],
+        root: str | Path,
+        modality: str = "rgbd",
+        output_size: int = 300,
+        representation: Callable | None = None,
+        split: str = "image",
+        n_folds: int = 5,
+        fold: int = 0,
+        val_fraction: float = 0.1,
+        seed: int = 0,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        augment: bool = True,
+        cache: str | None = "memory",
+        cache_dir: str | Path | None = None,
+        test_root: str | Path | None = None,
+    ) -> None:
+        super().__init__()
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.dataset_factory = dataset
+        self.root = root
+        self.modality = modality
+        self.output_size = output_size
+        self.representation = representation
+        self.split = split
+        self.n_folds = n_folds
+        self.fold = fold
+        self.val_fraction = val_fraction
+        self.seed = seed
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.augment = augment
+        self.cache = cache
+        self.cache_dir = cache_dir
+        self.test_root = test_root
+        self._test_dataset: Dataset | None = None
+        self._datasets: dict[bool, Dataset] = {}
+        self._indices: dict[str, list[int]] | None = None
+
+    def _dataset(self, augment: bool) -> Dataset:
+        if augment not in self._datasets:
+            self._datasets[augment] = self.dataset_factory(
+                root=self.root,
+                modality=self.modality,
+                output_size=self.output_size,
+                representation=self.representation,
+                augment=augment,
+                cache=self.cache,
+                cache_dir=self.cache_dir,
+                seed=self.seed,
+            )
+            other = self._datasets.get(not augment)
+            if other is not None and hasattr(other, "cache"):
+                self._datasets[augment].cache = other.cache  # one decoded-array cache for both readers
+        return self._datasets[augment]
+
+    @property
+    def eval_dataset(self) -> Dataset:
+        """The reader with ``augment=False`` (val, test, all)."""
+        return self._dataset(False)
+
+    @property
+    def test_dataset(self) -> Dataset:
+        """The reader of the test part: over ``test_root`` when given, else :attr:`eval_dataset`."""
+        if self.test_root is None or self.split == "all":
+            return self.eval_dataset
+        if self._test_dataset is None:
+            self._test_dataset = self.dataset_factory(
+                root=self.test_root,
+                modality=self.modality,
+                output_size=self.output_size,
+                representation=self.representation,
+                augment=False,
+                cache=self.cache,
+                cache_dir=self.cache_dir,
+                seed=self.seed,
+            )
+        return self._test_dataset
+
+    @property
+    def train_dataset(self) -> Dataset:
+        """The reader with ``augment=self.augment`` (train)."""
+        return self._dataset(self.augment)
+
+    def setup(self, stage: str | None = None) -> None:
+        self.indices  # noqa: B018 — builds the eval dataset and the split
+
+    @property
+    def indices(self) -> dict[str, list[int]]:
+        """``{"train", "val", "test", "all"} → sorted dataset indices``."""
+        if self._indices is None:
+            separate_test = self.test_root is not None and self.split != "all"
+            self._indices = split_indices(
+                self.eval_dataset.groups,
+                self.split,
+                self.n_folds,
+                self.fold,
+                self.val_fraction,
+                self.seed,
+                hold_out_test=not separate_test,
+            )
+            if separate_test:
+                self._indices["test"] = list(range(len(self.test_dataset)))
+        return self._indices
+
+    def split_sizes(self) -> dict[str, int]:
+        return {part: len(indices) for part, indices in self.indices.items()}
+
+    @property
+    def in_channels(self) -> int:
+        return self.eval_dataset.in_channels
+
+    def loader(self, part: str) -> DataLoader:
+        """Loader of ``part``: ``"train"`` shuffled and augmented; the others in index order, never
+        augmented. Under a multi-process trainer (DDP) each process gets its share of the keys
+        (`DistributedEpochSampler`)."""
+        if part not in PARTS:
+            raise ValueError(f"part must be one of {PARTS}, got {part!r}")
+        training = part == "train"
+        if training:
+            dataset = self.train_dataset
+        elif part == "test":
+            dataset = self.test_dataset
+        else:
+            dataset = self.eval_dataset
+        trainer = getattr(self, "trainer", None)
+        world_size = int(getattr(trainer, "world_size", 1) or 1) if trainer is not None else 1
+        if world_size > 1:
+            sampler: Sampler = DistributedEpochSampler(self.indices[part], num_replicas=world_size,
+                                                       rank=int(trainer.global_rank), shuffle=training,
+                                                       seed=self.seed, pad=training)
+        else:
+            sampler = EpochSampler(self.indices[part], shuffle=training, seed=self.seed)
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            sampler=sampler,
+            num_workers=self.num_workers,
+            collate_fn=collate_grasps,
+            drop_last=False,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self.loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self.loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self.loader("all" if self.split == "all" else "test")
