@@ -46,14 +46,16 @@ SUITES: dict[str, tuple[str, dict]] = {
 LIMITS = {
     "rectangle metric": (
         "`grasp_success` clips every prediction × ground-truth pair with `effgrasp.geometry.pairwise_polygon_iou`"
-        ": a few hundred small ATen calls per image (select, bitwise_and, where, cat), i.e. per-op dispatch "
-        "overhead (µs each) for ~25 polygon pairs; the metric calls it once per image. The fix lies in "
+        ": hundreds of small ATen calls per image (sub, unsqueeze, select, where, mul: see the profile), i.e. "
+        "per-op dispatch overhead (µs each) for ~25 polygon pairs, while the reference's raster work is small at "
+        "300² (Cornell rectangles of a few hundred pixels, and its angle test skips most pairs); the metric calls "
+        "it once per image. The fix lies in "
         "geometry/metrics (engineer \"core\"): clip all pairs of a batch in one call, or a NumPy path for small "
         "inputs."),
     "decode": (
-        "`effgrasp.representation.decode` (engineer \"core\") spends its time in tensor copies, the conv2d of "
-        "its plateau-ranking blur (sigma = min_distance), the max-pool NMS (maximum) and nonzero; the reference "
-        "is scipy's C gaussian_filter + peak_local_max on the same maps."),
+        "`effgrasp.representation.decode` (engineer \"core\"): per the profile below, the max-pool NMS "
+        "(aten::maximum), the separable blur as matrix products (bmm) and the peak gathering (index, nonzero, "
+        "copies) on full 300² maps; the reference is scipy's C gaussian_filter + peak_local_max on the same maps."),
     "EffGraspNet GFLOP/s": (
         "mkldnn convolutions with few channels on large maps, and the memory-bound ops between them "
         "(concatenation, PixelShuffle, attention multiplies, batch norm), whose arithmetic intensity is far "
@@ -267,7 +269,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default=",".join(SUITES), help="comma-separated suites: " + ", ".join(SUITES))
     parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--render-only", action="store_true",
+                        help="rewrite RESULTS.md from the existing results.json without measuring")
     args = parser.parse_args()
+    if args.render_only:
+        flat = json.loads((args.out / "results.json").read_text())
+        meta = ("header", "errors", "profiles")
+        results = {key: flat.get(key, {}) for key in meta}
+        results["figures"] = {key: value for key, value in flat.items() if key not in meta}
+        (args.out / "RESULTS.md").write_text(markdown(results))
+        return
     started = time.perf_counter()
     header = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "commit": git_commit(),
               "cpu": cpu_model(), "cores": os.cpu_count(), "ram_gib": ram_gib(), "versions": versions(),
@@ -279,6 +290,8 @@ def main() -> None:
         suite, seconds, error = run_suite(name)
         header["suite_seconds"][name] = round(seconds, 1)
         for key, fig in suite.items():
+            if key in figures:  # two suites measure a figure of the same name: keep both, apart
+                key = f"{name}: {key}"
             figures[key] = {**fig, "suite": name}
             print(f"   {key}: {_fmt(fig.get('value'))} {fig.get('unit', '')} (ratio {_fmt(fig.get('ratio'))}, "
                   f"goal {fig.get('goal') or '–'}, met {_fmt(fig.get('met'))})", flush=True)

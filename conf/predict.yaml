@@ -19,3 +19,5 @@ threshold: null
 crop_size: null
 # Images with more pixels than this are refused.
 max_pixels: 50000000
+# Replace the output files of an earlier prediction of the same image in `out`.
+overwrite: false

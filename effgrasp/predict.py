@@ -32,6 +32,7 @@ from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
 from effgrasp.data.transforms import SampleTransform
+from effgrasp.module import decode_settings
 from effgrasp.representation import decode
 from effgrasp.viz import draw_grasps, save_maps
 
@@ -201,7 +202,7 @@ def check_out_files(out: Path, stem: str, overwrite: bool) -> None:
     """Refuse (before any work) to replace earlier results in ``out`` unless ``overwrite`` is set."""
     existing = [path for path in out_files(out, stem) if path.exists()]
     if existing and not overwrite:
-        raise InputError(f"{existing[0]}: already exists; choose another out=DIR or pass +overwrite=true")
+        raise InputError(f"{existing[0]}: already exists; choose another out=DIR or pass overwrite=true")
 
 
 def predict(cfg: DictConfig) -> list[dict]:
@@ -234,11 +235,10 @@ def predict(cfg: DictConfig) -> list[dict]:
         maps = net(image)
     module_cfg = info.get("module", {})
     max_width_px = float(module_cfg.get("max_width_px", 150.0))
-    grasps = decode(maps, k=int(cfg.get("k", 5)), min_distance=int(module_cfg.get("min_distance", 10)),
-                    threshold=float(cfg.threshold if cfg.get("threshold") is not None
-                                    else module_cfg.get("threshold", 0.1)),
-                    smooth_sigma=float(module_cfg.get("smooth_sigma", 2.0)),
-                    max_width_px=max_width_px, jaw_ratio=float(module_cfg.get("jaw_ratio", 0.5)))[0]
+    settings = decode_settings(module_cfg)
+    if cfg.get("threshold") is not None:
+        settings["threshold"] = float(cfg.threshold)
+    grasps = decode(maps, k=int(cfg.get("k", 5)), **settings)[0]
     records = grasp_records(grasps, warped.matrix)
 
     out.mkdir(parents=True, exist_ok=True)

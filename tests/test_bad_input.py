@@ -326,7 +326,7 @@ def test_predict_depth_units_and_bad_images(sweep):
 def test_predict_does_not_overwrite_its_outputs(sweep):
     r = sweep["results"]
     line = error_line(r["predict_mm_scaled_again"], "effgrasp-predict")
-    assert "pcd0100r_grasps.png: already exists; choose another out=DIR or pass +overwrite=true" in line
+    assert "pcd0100r_grasps.png: already exists; choose another out=DIR or pass overwrite=true" in line
     out = sweep["tmp"] / "p5"
     assert json.loads((out / "pcd0100r_grasps.json").read_text()) == json.loads(r["predict_mm_scaled"]["stdout"])
 

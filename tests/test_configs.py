@@ -73,8 +73,9 @@ def test_every_logger_instantiates(tmp_path, logger, monkeypatch):
 def test_callbacks_instantiate(tmp_path):
     cfg = compose_config("train", [], tmp_path)
     callbacks = [instantiate(node) for node in cfg.callbacks.values()]
-    checkpoint = next(c for c in callbacks if isinstance(c, L.pytorch.callbacks.ModelCheckpoint))
-    assert checkpoint.monitor == "val/acc" and checkpoint.mode == "max" and checkpoint.save_last
+    best, last = (c for c in callbacks if isinstance(c, L.pytorch.callbacks.ModelCheckpoint))
+    assert best.monitor == "val/acc" and best.mode == "max" and best.save_top_k == 1
+    assert last.monitor is None and last.filename == "last" and not last._enable_version_counter
 
 
 def test_module_instantiates_with_net(tmp_path):

@@ -83,52 +83,27 @@ def test_distributed_epoch_sampler_covers_every_key_once(n):
 # --- slow: processes ----------------------------------------------------------------------------------
 
 
-def last_every_epoch(run_dir: Path) -> list[str]:
-    """Overrides that make ``last.ckpt`` the latest weights after every epoch (the proposed default).
-
-    Lightning 2.6's ``ModelCheckpoint(save_last=True, monitor=...)`` writes ``last.ckpt`` only when it also
-    writes a top-k checkpoint, i.e. only in epochs where ``val/acc`` improved: after an epoch without
-    improvement ``last.ckpt`` is stale, and ``ckpt_path=last`` silently drops the epochs since. A second,
-    unmonitored ModelCheckpoint named ``last`` (top-1, no version counter) rewrites it every epoch.
-    """
-    return ["callbacks.model_checkpoint.save_last=false",
-            "+callbacks.last_checkpoint._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-            f"+callbacks.last_checkpoint.dirpath={run_dir / 'checkpoints'}", "+callbacks.last_checkpoint.filename=last",
-            "+callbacks.last_checkpoint.monitor=null", "+callbacks.last_checkpoint.save_top_k=1",
-            "+callbacks.last_checkpoint.enable_version_counter=false"]
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("callbacks", [
-    pytest.param("default", marks=pytest.mark.xfail(
-        strict=True, reason="conf/callbacks/default.yaml: Lightning 2.6 rewrites last.ckpt only in epochs where "
-        "val/acc improved (see last_every_epoch); remove this mark once the default writes it every epoch")),
-    "last_every_epoch",
-])
-def test_sigkill_and_resume_matches_an_uninterrupted_run(data_root, tmp_path, callbacks):
+def test_sigkill_and_resume_matches_an_uninterrupted_run(data_root, tmp_path):
     """SIGKILL after ≥ 1 finished epoch at a random moment, resume with ``ckpt_path=last``: same weights and
     the same val / test figures as a run that was never interrupted.
 
-    ``default`` uses ``conf/callbacks/default.yaml`` as it is; ``last_every_epoch`` adds
-    `last_every_epoch`'s overrides. The default fails while ``last.ckpt`` is not rewritten every epoch.
+    With ``conf/callbacks/default.yaml`` as it is: ``last.ckpt`` must be rewritten after every epoch.
     """
     args = [*TINY, f"data.root={data_root / 'cornell'}", "trainer.max_epochs=4", "++trainer.limit_train_batches=5",
             "++trainer.limit_val_batches=1", "++trainer.limit_test_batches=1"]
 
-    def extra(run_dir: Path) -> list[str]:
-        return last_every_epoch(run_dir) if callbacks == "last_every_epoch" else []
-
     reference_dir, killed_dir = tmp_path / "reference", tmp_path / "killed"
-    reference = run_train([*args, *extra(reference_dir), f"hydra.run.dir={reference_dir}"], tmp_path)
+    reference = run_train([*args, f"hydra.run.dir={reference_dir}"], tmp_path)
     assert reference.returncode == 0, reference.stderr[-3000:]
     final = torch.load(reference_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
     assert final["global_step"] == 4 * 5, (
         f"last.ckpt of a finished 4-epoch run holds step {final['global_step']}, not 20: it is not rewritten "
-        "every epoch (see last_every_epoch)")
+        "every epoch")
 
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     last = killed_dir / "checkpoints" / "last.ckpt"
-    process = subprocess.Popen(cli([*args, *extra(killed_dir), f"hydra.run.dir={killed_dir}"], tmp_path), cwd=tmp_path, env=env,
+    process = subprocess.Popen(cli([*args, f"hydra.run.dir={killed_dir}"], tmp_path), cwd=tmp_path, env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 600
@@ -145,9 +120,9 @@ def test_sigkill_and_resume_matches_an_uninterrupted_run(data_root, tmp_path, ca
     killed_at = torch.load(last, map_location="cpu", weights_only=True)
     assert 1 <= killed_at["epoch"] + 1 < 4  # at least one epoch saved, not all
 
-    refused = run_train([*args, *extra(killed_dir), f"hydra.run.dir={killed_dir}"], tmp_path)  # no ckpt_path: must not overwrite
+    refused = run_train([*args, f"hydra.run.dir={killed_dir}"], tmp_path)  # no ckpt_path: must not overwrite
     assert refused.returncode == 2 and "interrupted run; pass ckpt_path=last" in refused.stderr
-    resumed = run_train([*args, *extra(killed_dir), f"hydra.run.dir={killed_dir}", "ckpt_path=last"], tmp_path)
+    resumed = run_train([*args, f"hydra.run.dir={killed_dir}", "ckpt_path=last"], tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
 
     expected = json.loads((reference_dir / "metrics.json").read_text())

@@ -1,3 +1,7 @@
+# The val-selected checkpoint (best val/acc) and last.ckpt, rewritten after every epoch.
+# last.ckpt has its own unmonitored ModelCheckpoint: Lightning 2.6's `save_last` on a monitored
+# checkpoint rewrites it only in epochs where val/acc improved, so `ckpt_path=last` would lose the
+# epochs since (tests/test_faults.py kills a run and checks the resumed one equals an uninterrupted one).
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -6,7 +10,14 @@ model_checkpoint:
   monitor: val/acc
   mode: max
   save_top_k: 1
-  save_last: true
+  save_last: false
+last_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  enable_version_counter: false
 progress_bar:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 10
