@@ -17,10 +17,10 @@ res: 300
 # Network input side (scenes are resized res -> output_size).
 output_size: 160
 model: effgrasp_lite
-epochs: 6
+epochs: 20
 batch_size: 8
 # Hard cap on the training time (Lightning's max_time, DD:HH:MM:SS).
-max_time: "00:00:09:00"
+max_time: "00:00:11:00"
 # How many test scenes get a PNG of input, maps and top grasp.
 figures: 4
 # Any further overrides of the train config.
