@@ -33,7 +33,7 @@ from effgrasp.config import (
     write_json,
 )
 from effgrasp.module import GraspModule
-from effgrasp.train import build_loggers, stage_figures
+from effgrasp.train import instantiate_group, stage_figures
 
 log = logging.getLogger("effgrasp.eval")
 
@@ -103,7 +103,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(data_cfg, representation=representation)
     module = GraspModule(net=net, **info.get("module", {}))
     module.run_info = info
-    trainer = instantiate(cfg.trainer, logger=build_loggers(cfg.get("logger")) or False,
+    trainer = instantiate(cfg.trainer, logger=instantiate_group(cfg.get("logger")) or False,
                           enable_checkpointing=False)
 
     datamodule.setup("test")

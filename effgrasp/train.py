@@ -35,15 +35,9 @@ from effgrasp.config import (
 log = logging.getLogger("effgrasp.train")
 
 
-def build_callbacks(cfg: DictConfig | None) -> list[L.Callback]:
-    """Instantiate every entry of the ``callbacks`` group (a dict of configs)."""
-    if not cfg:
-        return []
-    return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
-
-
-def build_loggers(cfg: DictConfig | None) -> list:
-    """Instantiate every entry of the ``logger`` group; [] disables logging."""
+def instantiate_group(cfg: DictConfig | None) -> list:
+    """Instantiate every entry of a dict-of-configs group (``callbacks``, ``logger``); entries set to
+    null are skipped, and a null or empty group gives []."""
     if not cfg:
         return []
     return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
@@ -115,8 +109,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     module = instantiate(cfg.module, net=net)
     module.run_info = run_info(cfg)
 
-    callbacks = build_callbacks(cfg.get("callbacks"))
-    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=build_loggers(cfg.get("logger")) or False)
+    callbacks = instantiate_group(cfg.get("callbacks"))
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=instantiate_group(cfg.get("logger")) or False)
 
     trainer.fit(module, datamodule=datamodule, ckpt_path=resolve_resume(cfg.get("ckpt_path"), output_dir))
 

@@ -18,26 +18,25 @@ from effgrasp.data import DatasetError
 CORNELL_SHAPE = (480, 640)
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    """Decode a colour PNG/JPEG to an ``(H, W, 3)`` uint8 array in RGB order."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+def _imread(path: Path, flags: int, what: str) -> np.ndarray:
+    """``cv2.imread`` that raises :class:`DatasetError` naming the file instead of returning None."""
+    image = cv2.imread(str(path), flags)
     if image is None:
         problem = (
             "does not exist" if not Path(path).exists() else "cannot be decoded (unreadable or truncated)"
         )
-        raise DatasetError(f"{path}: RGB image {problem}")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        raise DatasetError(f"{path}: {what} {problem}")
+    return image
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """Decode a colour PNG/JPEG to an ``(H, W, 3)`` uint8 array in RGB order."""
+    return cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "RGB image"), cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path: Path) -> np.ndarray:
     """Decode an object mask PNG to an ``(H, W)`` uint8 array, 1 on the object and 0 elsewhere."""
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if mask is None:
-        problem = (
-            "does not exist" if not Path(path).exists() else "cannot be decoded (unreadable or truncated)"
-        )
-        raise DatasetError(f"{path}: mask image {problem}")
-    return (mask > 127).astype(np.uint8)
+    return (_imread(path, cv2.IMREAD_GRAYSCALE, "mask image") > 127).astype(np.uint8)
 
 
 def read_depth_tiff(path: Path) -> np.ndarray:
