@@ -21,3 +21,5 @@ crop_size: null
 max_pixels: 50000000
 # Replace the output files of an earlier prediction of the same image in `out`.
 overwrite: false
+# null: this hardware's default precision (effgrasp/precision.py), as training ran; or 32-true, bf16-mixed, 16-mixed.
+precision: null

@@ -20,6 +20,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from effgrasp.errors import ConfigError, RunDirError
+
 MODALITIES = ("d", "rgb", "rgbd")
 SPLITS = ("image", "object", "all")
 SIGMAS = ("pixels", "relative")
@@ -27,14 +29,6 @@ CACHES = (None, "memory", "disk")
 # EffGraspNet, GR-ConvNet and GG-CNN2 down-sample twice by 2 and up-sample back: the side must divide by 4.
 OUTPUT_SIZE_MULTIPLE = 4
 MIN_OUTPUT_SIZE = 32
-
-
-class ConfigError(ValueError):
-    """A config value of the wrong type or outside its range; the message names the key and the fix."""
-
-
-class RunDirError(ValueError):
-    """The run directory holds a run that a new run would overwrite."""
 
 
 def _is_int(value: Any) -> bool:

@@ -1,7 +1,9 @@
 """Helpers shared by the entry points: the OmegaConf resolvers, run metadata, checkpoint loading.
 
-Importing this module registers the ``channels`` resolver used by the model configs:
-``${channels:rgbd}`` → 4, ``${channels:rgb}`` → 3, ``${channels:d}`` → 1.
+Importing this module registers the OmegaConf resolvers the configs use:
+``${channels:rgbd}`` → 4, ``${channels:rgb}`` → 3, ``${channels:d}`` → 1 (model configs), and
+``${precision:cpu}`` / ``${precision:gpu}`` / ``${precision:auto}`` → this hardware's default Lightning
+precision (`effgrasp.precision.default_precision`; trainer configs).
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from effgrasp.errors import USER_ERRORS, CheckpointError  # noqa: F401  (CheckpointError raised here)
+from effgrasp.precision import default_precision
+
 log = logging.getLogger("effgrasp")
 
 MODALITY_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}
@@ -39,6 +44,8 @@ def modality_channels(modality: str) -> int:
 
 if not OmegaConf.has_resolver("channels"):
     OmegaConf.register_new_resolver("channels", modality_channels)
+if not OmegaConf.has_resolver("precision"):
+    OmegaConf.register_new_resolver("precision", default_precision)
 
 
 def git_commit(path: Path | str | None = None) -> str:
@@ -79,10 +86,6 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
-class CheckpointError(ValueError):
-    """A checkpoint file that cannot be used: missing, not a checkpoint, or not an effgrasp one."""
-
-
 def load_checkpoint(path: Path | str) -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild the network of an effgrasp checkpoint, in eval mode, without unpickling objects.
 
@@ -107,16 +110,6 @@ def load_checkpoint(path: Path | str) -> tuple[nn.Module, dict[str, Any]]:
     net.load_state_dict(weights)
     net.eval()
     return net, run_info
-
-
-def user_errors() -> tuple[type[BaseException], ...]:
-    """Exception types that mean bad input (a file, a path, a value), not a bug in effgrasp."""
-    from effgrasp.checks import ConfigError, RunDirError
-    from effgrasp.data import DatasetError
-    from effgrasp.export import ExportError
-    from effgrasp.predict import InputError
-
-    return (DatasetError, CheckpointError, InputError, ExportError, FileNotFoundError, ConfigError, RunDirError)
 
 
 def in_multirun() -> bool:
@@ -168,7 +161,7 @@ def run_entry_point(name: str, task: Callable[[DictConfig], Any], cfg: DictConfi
             return None
     try:
         return task(cfg)
-    except user_errors() as err:
+    except USER_ERRORS as err:
         if os.environ.get("EFFGRASP_TRACEBACK"):
             raise
         print(f"{name}: error: {err}", file=sys.stderr)

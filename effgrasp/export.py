@@ -20,14 +20,11 @@ from torch import nn
 
 from effgrasp.checks import check_export_config
 from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_entry_point
+from effgrasp.errors import ExportError
 
 log = logging.getLogger("effgrasp.export")
 
 OUTPUT_NAMES = ("q", "cos", "sin", "width")
-
-
-class ExportError(RuntimeError):
-    """The exported graph does not reproduce the eager network."""
 
 
 class TupleOutputs(nn.Module):

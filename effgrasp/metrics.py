@@ -139,8 +139,10 @@ class GraspSuccessRate(Metric):
         self.total += b
 
     def compute(self) -> dict[str, torch.Tensor]:
+        """``{"top1", "topk"}``: success rates in [0, 1]; ``"n"``: images counted (all ranks)."""
         total = self.total.clamp_min(1).to(torch.float32)
         return {
             "top1": self.top1_correct.to(torch.float32) / total,
             "topk": self.topk_correct.to(torch.float32) / total,
+            "n": self.total.clone(),
         }

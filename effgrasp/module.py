@@ -14,8 +14,10 @@ import lightning as L
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torchmetrics import MeanMetric
 
 from effgrasp.metrics import GraspSuccessRate
+from effgrasp.precision import float_maps, prepare_net, to_channels_last
 from effgrasp.representation import decode
 
 MAP_KEYS = ("q", "cos", "sin", "width")
@@ -27,6 +29,19 @@ DECODE_DEFAULTS = {"min_distance": 10, "threshold": 0.1, "smooth_sigma": 2.0, "m
 def decode_settings(module_cfg: dict) -> dict:
     """The `effgrasp.representation.decode` keyword arguments (less ``k``) of a saved module config."""
     return {key: type(default)(module_cfg.get(key, default)) for key, default in DECODE_DEFAULTS.items()}
+
+
+def selection_score(acc: float, loss: float, n_images: int) -> float:
+    """The value checkpoints are selected on (``val/select``): ``val/acc``, ties broken by lower ``val/loss``.
+
+    ``acc − 0.5 / n · L / (1 + L)`` with ``n`` the number of val images and ``L ≥ 0`` the val loss:
+    accuracies of ``n`` images differ by multiples of ``1 / n``, and the loss term lies in
+    ``[0, 0.5 / n)``, so a higher accuracy always wins and, among equal accuracies (a small val set
+    saturating at 1.0 early in training), the lower loss wins (Lightning logs it as float32: about seven
+    significant digits, ample for val sets below a million images).
+    """
+    loss = max(float(loss), 0.0)
+    return float(acc) - 0.5 / max(int(n_images), 1) * loss / (1.0 + loss)
 
 
 def grasp_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], beta: float = 1.0) -> dict:
@@ -55,6 +70,13 @@ class GraspModule(L.LightningModule):
         jaw_ratio: predicted jaw = ``jaw_ratio`` × predicted opening (DESIGN.md: 1/2).
         angle_threshold_deg, iou_threshold: the rectangle metric (30°, 0.25).
         beta: Smooth L1 transition point.
+        channels_last: run the net and its input batches in ``channels_last`` memory format (the fast
+            layout of oneDNN and of tensor cores; `effgrasp.precision`).
+
+    Precision is the Trainer's (``trainer.precision``, by default chosen from the hardware): under
+    autocast the net's maps are cast back to fp32 before the loss, decode and the metric.
+    Val/test losses are `torchmetrics.MeanMetric` states weighted by batch size (sum-reduced, so a
+    DDP run gives the 1-process figure); ``val/select`` (`selection_score`) is the checkpoint monitor.
     """
 
     def __init__(
@@ -71,10 +93,12 @@ class GraspModule(L.LightningModule):
         angle_threshold_deg: float = 30.0,
         iou_threshold: float = 0.25,
         beta: float = 1.0,
+        channels_last: bool = True,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
-        self.net = net
+        self.channels_last = channels_last
+        self.net = prepare_net(net) if channels_last else net
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.decode_kwargs = dict(
@@ -89,44 +113,52 @@ class GraspModule(L.LightningModule):
         self.val_metric = GraspSuccessRate(**metric_kwargs)
         self.test_metric = GraspSuccessRate(**metric_kwargs)
         self.beta = beta
+        self.eval_losses = nn.ModuleDict({
+            stage: nn.ModuleDict({key: MeanMetric() for key in ("loss", *MAP_KEYS)}) for stage in ("val", "test")
+        })
         # Plain-data description of how to rebuild this run's net and inputs (model config,
         # modality, output size, split...), set by `effgrasp.train.train`; saved in checkpoints
         # so that eval/predict/export can load them with ``torch.load(weights_only=True)``.
         self.run_info: dict[str, Any] = {}
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
-        """(B, C, H, W) → dict(q, cos, sin, width), each (B, 1, H, W)."""
-        return self.net(image)
+        """(B, C, H, W) → dict(q, cos, sin, width), each (B, 1, H, W) float32."""
+        return float_maps(self.net(to_channels_last(image) if self.channels_last else image))
 
     def predict_grasps(self, maps: dict[str, torch.Tensor]) -> torch.Tensor:
         """Decode network maps to (B, k, 6) rows (cx, cy, angle, length, jaw, score)."""
         return decode({key: maps[key].float() for key in MAP_KEYS}, **self.decode_kwargs)
 
-    def _shared_step(self, batch: dict, stage: str) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        maps = self(batch["image"])
-        terms = grasp_loss(maps, batch, beta=self.beta)
-        batch_size = batch["image"].shape[0]
-        on_step = stage == "train"
-        self.log(f"{stage}/loss", terms["loss"], prog_bar=True, on_step=on_step, on_epoch=True,
-                 batch_size=batch_size, sync_dist=not on_step)
-        for key in MAP_KEYS:
-            self.log(f"{stage}/loss_{key}", terms[key], on_step=False, on_epoch=True,
-                     batch_size=batch_size, sync_dist=True)
-        return terms["loss"], maps
-
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
-        loss, _ = self._shared_step(batch, "train")
-        return loss
+        terms = grasp_loss(self(batch["image"]), batch, beta=self.beta)
+        batch_size = batch["image"].shape[0]
+        self.log("train/loss", terms["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=batch_size)
+        for key in MAP_KEYS:
+            self.log(f"train/loss_{key}", terms[key], on_step=False, on_epoch=True, batch_size=batch_size)
+        return terms["loss"]
 
     def _eval_step(self, batch: dict, stage: str, metric: GraspSuccessRate) -> None:
-        _, maps = self._shared_step(batch, stage)
+        maps = self(batch["image"])
+        terms = grasp_loss(maps, batch, beta=self.beta)
+        for key, mean in self.eval_losses[stage].items():
+            mean.update(terms[key], weight=batch["image"].shape[0])
         metric.update(self.predict_grasps(maps), batch["polygons"])
 
     def _log_metric(self, stage: str, metric: GraspSuccessRate) -> None:
+        """Log ``<stage>/acc``, ``acc_topk``, ``loss``, ``loss_<map>`` (and ``val/select``); reset the states."""
         rates = metric.compute()
+        losses = {key: mean.compute() for key, mean in self.eval_losses[stage].items()}
         self.log(f"{stage}/acc", rates["top1"], prog_bar=True, sync_dist=False)
         self.log(f"{stage}/acc_topk", rates["topk"], sync_dist=False)
+        self.log(f"{stage}/loss", losses["loss"], prog_bar=True, sync_dist=False)
+        for key in MAP_KEYS:
+            self.log(f"{stage}/loss_{key}", losses[key], sync_dist=False)
+        if stage == "val":
+            score = selection_score(rates["top1"], losses["loss"], int(rates["n"]))
+            self.log("val/select", score, sync_dist=False)
         metric.reset()
+        for mean in self.eval_losses[stage].values():
+            mean.reset()
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self._eval_step(batch, "val", self.val_metric)

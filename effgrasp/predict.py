@@ -31,8 +31,10 @@ from effgrasp.checks import check_predict_config
 from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
+from effgrasp.errors import InputError
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.module import decode_settings
+from effgrasp.precision import prepare_net, run_net
 from effgrasp.representation import decode
 from effgrasp.viz import draw_grasps, save_maps
 
@@ -41,10 +43,6 @@ log = logging.getLogger("effgrasp.predict")
 # Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
 MAX_PLAUSIBLE_DEPTH_M = 20.0
 MIN_PLAUSIBLE_DEPTH_M = 0.02
-
-
-class InputError(ValueError):
-    """An input image that cannot be used; the message names the file and what to do."""
 
 
 def check_size(shape: tuple[int, ...], path: Path, max_pixels: int) -> None:
@@ -232,7 +230,7 @@ def predict(cfg: DictConfig) -> list[dict]:
     warped = transform(rgb, depth, None, np.zeros((0, 4, 2), np.float32), index=0)
     image = torch.from_numpy(network_input(warped.rgb, warped.depth, modality))[None]
     with torch.no_grad():
-        maps = net(image)
+        maps = run_net(prepare_net(net), image, cfg.get("precision"))
     module_cfg = info.get("module", {})
     max_width_px = float(module_cfg.get("max_width_px", 150.0))
     settings = decode_settings(module_cfg)

@@ -5,7 +5,9 @@
 A Hydra app on ``conf/train.yaml`` (so ``model=…`` and ``data.modality=…`` mean what they mean for
 training). Each job builds ``cfg.model``, counts its trainable parameters, times ``latency.repeats``
 forward passes of a ``(latency.batch_size, C, S, S)`` zero input (S = ``data.output_size``) after
-``latency.warmup`` untimed ones, in eval mode under ``torch.inference_mode``, and writes ``metrics.json``:
+``latency.warmup`` untimed ones, in eval mode under ``torch.inference_mode``, the way training and
+predict run the net (`effgrasp.precision.run_net`: channels_last, ``latency.precision`` — null for this
+hardware's default, or any Lightning precision such as ``32-true``), and writes ``metrics.json``:
 ``{"model" (class path), "params", "latency_ms" (median), "latency": {device, input_shape, mean_ms, std_ms, min_ms, …},
 "overrides", "commit"}``.
 """
@@ -31,11 +33,14 @@ from effgrasp.config import (
     task_overrides,
     write_json,
 )
+from effgrasp.precision import default_precision, prepare_net, run_net
 
 
-def time_forward(net: nn.Module, shape: tuple[int, ...], device: str, warmup: int, repeats: int) -> list[float]:
-    """Wall-clock milliseconds of ``repeats`` forward passes of a zero tensor of ``shape`` on ``device``."""
-    net = net.to(device).eval()
+def time_forward(net: nn.Module, shape: tuple[int, ...], device: str, warmup: int, repeats: int,
+                 precision: str | None = None) -> list[float]:
+    """Wall-clock milliseconds of ``repeats`` forward passes of a zero tensor of ``shape`` on ``device``
+    (`run_net` at ``precision``; None: the hardware's default)."""
+    net = prepare_net(net.to(device).eval())
     x = torch.zeros(shape, device=device)
     synchronize = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     times: list[float] = []
@@ -43,7 +48,7 @@ def time_forward(net: nn.Module, shape: tuple[int, ...], device: str, warmup: in
         for index in range(warmup + repeats):
             synchronize()
             start = time.perf_counter()
-            net(x)
+            run_net(net, x, precision)
             synchronize()
             if index >= warmup:
                 times.append(1000.0 * (time.perf_counter() - start))
@@ -58,12 +63,13 @@ def measure(cfg: DictConfig) -> dict[str, Any]:
     net = instantiate(cfg.model)
     shape = (int(settings.batch_size), int(cfg.model.in_channels), int(cfg.data.output_size),
              int(cfg.data.output_size))
-    times = time_forward(net, shape, str(settings.device), int(settings.warmup), int(settings.repeats))
+    precision = settings.get("precision") or default_precision("cpu" if str(settings.device) == "cpu" else "gpu")
+    times = time_forward(net, shape, str(settings.device), int(settings.warmup), int(settings.repeats), precision)
     metrics = {
         "model": str(cfg.model._target_),
         "params": count_parameters(net),
         "latency_ms": statistics.median(times),
-        "latency": {"device": str(settings.device), "input_shape": list(shape), "threads": torch.get_num_threads(),
+        "latency": {"device": str(settings.device), "precision": precision, "input_shape": list(shape), "threads": torch.get_num_threads(),
                     "warmup": int(settings.warmup), "repeats": len(times), "mean_ms": statistics.fmean(times),
                     "std_ms": statistics.stdev(times) if len(times) > 1 else 0.0, "min_ms": min(times)},
         "overrides": task_overrides(),

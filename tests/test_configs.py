@@ -74,7 +74,7 @@ def test_callbacks_instantiate(tmp_path):
     cfg = compose_config("train", [], tmp_path)
     callbacks = [instantiate(node) for node in cfg.callbacks.values()]
     best, last = (c for c in callbacks if isinstance(c, L.pytorch.callbacks.ModelCheckpoint))
-    assert best.monitor == "val/acc" and best.mode == "max" and best.save_top_k == 1
+    assert best.monitor == "val/select" and best.mode == "max" and best.save_top_k == 1
     assert last.monitor is None and last.filename == "last" and not last._enable_version_counter
 
 

@@ -17,6 +17,8 @@ latency:
   warmup: 5
   repeats: 20
   threads: null
+  # null: this hardware's default precision (effgrasp/precision.py), as training and predict use; or 32-true, bf16-mixed, ...
+  precision: null
 
 hydra:
   sweeper:

@@ -8,3 +8,5 @@ num_nodes: 1
 strategy: ddp
 sync_batchnorm: true
 deterministic: false
+# GPUs when CUDA is available (bf16-mixed / 16-mixed), else the CPU rule (effgrasp/precision.py).
+precision: ${precision:auto}

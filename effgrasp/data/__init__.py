@@ -1,5 +1,3 @@
 """Dataset readers, sample transforms, caching and the DataModule (see the modules of this package)."""
 
-
-class DatasetError(ValueError):
-    """A dataset file is missing, unreadable or malformed; the message names the file and the problem."""
+from effgrasp.errors import DatasetError  # noqa: F401  (the readers' error type, defined in the leaf module)
