@@ -31,8 +31,8 @@ from effgrasp.checks import check_predict_config
 from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
 from effgrasp.data.files import inpaint_depth
 from effgrasp.data.sample import network_input
-from effgrasp.errors import InputError
 from effgrasp.data.transforms import SampleTransform
+from effgrasp.errors import InputError
 from effgrasp.module import decode_settings
 from effgrasp.precision import prepare_net, run_net
 from effgrasp.representation import decode
