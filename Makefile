@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test test-full lint demo bench reproduce-smoke clean
+.PHONY: install test test-full lint demo bench bench-tta reproduce-smoke clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
+
+# Val top-1 against wall-clock seconds, three nets x (fp32, default precision); TTA_MIN = total training minutes.
+TTA_MIN ?= 30
+bench-tta: $(STAMP)
+	$(PY) benchmarks/time_to_accuracy.py --budget-min $(TTA_MIN)
 
 reproduce-smoke: $(STAMP)
 	$(PY) -m experiments.reproduce_smoke --out outputs/reproduce-smoke

@@ -250,11 +250,31 @@ RUN_ALL_MODELS: dict[str, Callable[[int], nn.Module]] = {
     "GG-CNN2": lambda c: GGCNN2(in_channels=c),
 }
 GOAL_MATMUL_FRACTION = 0.6
+GOAL_TRAIN_SPEEDUP = 4.0
 
 
-def training_figures(batch: int = 8, size: int = 300, steps: int = 6, threads: int = 2) -> dict[str, float]:
-    """Images/s and peak RSS of ``steps`` Lightning training steps of GraspModule(EffGraspNet) on random
-    RGB-D batches of the synthetic-scene size; run in a fresh process so ``ru_maxrss`` is this loop's."""
+def default_fn(model: nn.Module, x: torch.Tensor, precision: str | None) -> Callable[[], object]:
+    """Inference-mode forward the way effgrasp runs a net (`effgrasp.precision.run_net`: channels_last,
+    ``precision``; None = this hardware's default), on the model's own copy."""
+    import copy
+
+    from effgrasp.precision import prepare_net, run_net
+
+    model = prepare_net(copy.deepcopy(model).eval())
+
+    def run() -> object:
+        with torch.inference_mode():
+            return run_net(model, x, precision)
+
+    return run
+
+
+def training_figures(name: str, precision: str, channels_last: bool, batch: int = 8, size: int = 300,
+                     steps: int = 3, threads: int = 2) -> dict[str, float]:
+    """Images/s and peak RSS of ``steps`` timed Lightning training steps (after 2 untimed) of
+    ``GraspModule(net)`` at ``trainer.precision=precision`` on random batches (B, 4, size, size); run in a
+    fresh process so that ``ru_maxrss`` is this loop's. This is `effgrasp-train`'s step: the module's
+    forward, the Smooth L1 loss in fp32, backward and Adam, under Lightning's precision plugin."""
     import resource
 
     import lightning as L
@@ -263,10 +283,11 @@ def training_figures(batch: int = 8, size: int = 300, steps: int = 6, threads: i
     from effgrasp.module import GraspModule
 
     torch.set_num_threads(threads)
+    warmup = 2
 
     class RandomBatches(Dataset):
         def __len__(self) -> int:
-            return batch * (steps + 2)
+            return batch * (steps + warmup)
 
         def __getitem__(self, index: int) -> dict:
             g = torch.Generator().manual_seed(index)
@@ -284,69 +305,121 @@ def training_figures(batch: int = 8, size: int = 300, steps: int = 6, threads: i
         def on_train_batch_end(self, *args) -> None:
             self.times.append(time.perf_counter() - self.start)
 
-    module = GraspModule(EffGraspNet(in_channels=4),
-                         optimizer=lambda params: torch.optim.Adam(params, lr=1e-3))
+    torch.manual_seed(0)
+    module = GraspModule(RUN_ALL_MODELS[name](4), optimizer=lambda params: torch.optim.Adam(params, lr=1e-3),
+                         channels_last=channels_last)
     timer = StepTimer()
-    trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=steps + 2, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0, callbacks=[timer])
+    trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=steps + warmup, logger=False, precision=precision,
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        limit_val_batches=0, callbacks=[timer])
     before_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     trainer.fit(module, DataLoader(RandomBatches(), batch_size=batch))
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    per_step = np.asarray(timer.times[2:])  # two warm-up steps
+    per_step = np.asarray(timer.times[warmup:])
     ips = batch / per_step
     return {"images_per_s": float(np.median(ips)), "spread": float(np.subtract(*np.percentile(ips, [75, 25]))),
             "runs": len(per_step), "peak_rss_mib": peak_kib / 1024, "before_fit_rss_mib": before_kib / 1024}
 
 
-def measure(threads: int = 2, runs: int = 10, size: int = 300) -> dict[str, dict]:
-    """Latency (eager NCHW, eager channels_last, ONNX Runtime) of the three nets at 1×4×size², GFLOP/s of
-    the fastest backend against a 2048² matmul timed in the same interleaved rounds, and training
-    images/s + peak memory (in a child process)."""
+def _figure(value: float, unit: str, note: str, runs: int, spread: float | None = None,
+            reference: float | None = None, ratio: float | None = None, goal: str | None = None,
+            met: bool | None = None) -> dict:
+    return {"value": value, "unit": unit, "spread": spread, "reference_value": reference, "ratio": ratio,
+            "runs": runs, "goal": goal, "met": met, "note": note}
+
+
+def measure(threads: int = 2, runs: int = 10, size: int = 300, train_steps: int = 3,
+            bf16_train_steps: int = 2) -> dict[str, dict]:
+    """The precision table of `make bench` for EffGraspNet, GR-ConvNet and GG-CNN2 at 4×size².
+
+    - Inference latency at 1×4×size²: fp32 eager NCHW (the way GR-ConvNet and GG-CNN ship), effgrasp's
+      default (`run_net`: channels_last + this hardware's default precision), bf16 autocast forced (when
+      it is not the default, to show what it costs here) and ONNX Runtime (fp32), in interleaved rounds;
+      GFLOP/s of the fastest backend against a 2048² fp32 matmul timed in the same rounds.
+    - Training images/s at batch 8 (Lightning steps, each configuration in a fresh process): fp32 NCHW
+      (before the precision policy), ``trainer.precision=32`` with channels_last, the default precision
+      (skipped when it is 32-true: the same configuration), and bf16-mixed forced for EffGraspNet when it
+      is not the default; ratios against fp32 NCHW of the same net.
+    """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    from effgrasp.precision import cpu_has_bf16_matmul, default_precision
+
     torch.set_num_threads(threads)
     torch.manual_seed(0)
+    default = default_precision("cpu")
+    hardware = ("CPU with bf16 matrix instructions" if cpu_has_bf16_matmul()
+                else "CPU without bf16 matrix instructions")
     x = torch.randn(1, 4, size, size)
     models = {name: make(4).eval() for name, make in RUN_ALL_MODELS.items()}
     fns: dict[str, Callable[[], object]] = {"matmul": matmul_fn(2048)}
     ort_error = {}
+    backends = [("fp32", "fp32 eager"), ("default", f"default eager ({default}, channels_last)")]
+    if default != "bf16-mixed":
+        backends.append(("bf16", "bf16-mixed eager (forced, channels_last)"))
+    backends.append(("ort", "ONNX Runtime (fp32)"))
     for name, model in models.items():
-        fns[f"{name}/nchw"] = eager_fn(model, x, channels_last=False)
-        fns[f"{name}/nhwc"] = eager_fn(model, x, channels_last=True)
+        fns[f"{name}/fp32"] = eager_fn(model, x, channels_last=False)
+        fns[f"{name}/default"] = default_fn(model, x, None)
+        if default != "bf16-mixed":
+            fns[f"{name}/bf16"] = default_fn(model, x, "bf16-mixed")
         fns[f"{name}/ort"], ort_error[name] = onnx_fn(model, x, threads)
     times = interleaved_ms(fns, runs)
     matmul_gflops = 2 * 2048**3 / 1e9 / (times["matmul"][0] * 1e-3)
+    gr_fp32 = times["GR-ConvNet/fp32"][0]
     figures: dict[str, dict] = {}
     for name, model in models.items():
         gmacs = count_gmacs(model, x)
-        for backend, label in (("nchw", "eager"), ("nhwc", "eager channels_last"), ("ort", "ONNX Runtime")):
+        fp32 = times[f"{name}/fp32"][0]
+        for backend, label in backends:
             median, iqr = times[f"{name}/{backend}"]
-            eager = times[f"{name}/nchw"][0]
-            figures[f"{name} latency {label}"] = {
-                "value": median, "unit": "ms", "spread": iqr,
-                "reference_value": None if backend == "nchw" else eager,
-                "ratio": None if backend == "nchw" else eager / median, "runs": runs, "goal": None, "met": None,
-                "note": f"1×4×{size}², {threads} threads, {gmacs:.2f} GMACs"
-                + ("" if backend == "nchw" else "; reference = eager NCHW of the same net, same rounds")
-                + (f"; ORT max |err| vs eager {ort_error[name]:.1e}" if backend == "ort" else "")}
-        best = min(("nchw", "nhwc", "ort"), key=lambda b: times[f"{name}/{b}"][0])
+            note = f"1×4×{size}², {threads} threads, {gmacs:.2f} GMACs, {hardware}"
+            if backend != "fp32":
+                note += "; reference = fp32 eager NCHW of the same net, same rounds"
+            if backend == "ort":
+                note += f"; ORT max |err| vs eager {ort_error[name]:.1e}"
+            goal = met = None
+            if name == "EffGraspNet" and backend == "default":
+                goal, met = "<= GR-ConvNet fp32 eager", median <= gr_fp32
+                note += f"; GR-ConvNet fp32 eager {gr_fp32:.0f} ms in the same rounds"
+            figures[f"{name} latency {label}"] = _figure(
+                median, "ms", note, runs, iqr, None if backend == "fp32" else fp32,
+                None if backend == "fp32" else fp32 / median, goal, met)
+        best = min((b for b, _ in backends), key=lambda b: times[f"{name}/{b}"][0])
         gflops = 2 * gmacs / (times[f"{name}/{best}"][0] * 1e-3)
-        figures[f"{name} GFLOP/s"] = {
-            "value": gflops, "unit": "GFLOP/s", "spread": None, "reference_value": matmul_gflops,
-            "reference_spread": times["matmul"][1], "ratio": gflops / matmul_gflops, "runs": runs,
-            "goal": ">= 60 % of matmul" if name == "EffGraspNet" else None,
-            "met": gflops / matmul_gflops >= GOAL_MATMUL_FRACTION if name == "EffGraspNet" else None,
-            "note": f"fastest backend: {best}; reference = float32 2048² matmul, same rounds"}
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        train = pool.submit(training_figures, 8, size, 6, threads).result()
-    figures["training throughput"] = {
-        "value": train["images_per_s"], "unit": "images/s", "spread": train["spread"], "reference_value": None,
-        "ratio": None, "runs": train["runs"], "goal": None, "met": None,
-        "note": f"Lightning fit of GraspModule(EffGraspNet), batch 8, 4×{size}², Adam, {threads} threads"}
-    figures["training peak memory"] = {
-        "value": train["peak_rss_mib"], "unit": "MiB (max RSS)", "spread": None,
-        "reference_value": train["before_fit_rss_mib"], "ratio": train["peak_rss_mib"] / train["before_fit_rss_mib"],
-        "runs": 1, "goal": None, "met": None,
-        "note": "resource.getrusage max RSS of a fresh process after the steps; reference = its RSS before fit"}
+        is_eff = name == "EffGraspNet"
+        figures[f"{name} GFLOP/s"] = _figure(
+            gflops, "GFLOP/s", f"fastest backend: {best}; reference = fp32 2048² matmul, same rounds", runs,
+            reference=matmul_gflops, ratio=gflops / matmul_gflops,
+            goal=">= 60 % of matmul" if is_eff else None,
+            met=gflops / matmul_gflops >= GOAL_MATMUL_FRACTION if is_eff else None)
+
+    configs = [("fp32 NCHW", "32-true", False), ("trainer.precision=32 (channels_last)", "32-true", True)]
+    if default != "32-true":
+        configs.append((f"default ({default}, channels_last)", default, True))
+    context = multiprocessing.get_context("spawn")
+    for name in models:
+        rates = {}
+        extra = [("bf16-mixed forced (channels_last)", "bf16-mixed", True)] if (
+            name == "EffGraspNet" and default != "bf16-mixed") else []
+        for label, precision, channels_last in configs + extra:
+            steps = bf16_train_steps if label.startswith("bf16") else train_steps
+            with ProcessPoolExecutor(1, mp_context=context) as pool:
+                train = pool.submit(training_figures, name, precision, channels_last, 8, size, steps,
+                                    threads).result()
+            rates[label] = train["images_per_s"]
+            base = rates["fp32 NCHW"]
+            is_default = precision == default and channels_last
+            goal = met = None
+            if name == "EffGraspNet" and is_default:
+                goal, met = f">= {GOAL_TRAIN_SPEEDUP:g}x trainer.precision=32", (
+                    train["images_per_s"] / rates["trainer.precision=32 (channels_last)"] >= GOAL_TRAIN_SPEEDUP)
+            figures[f"{name} training {label}"] = _figure(
+                train["images_per_s"], "images/s", (
+                    f"Lightning steps of GraspModule({name}), batch 8, 4×{size}², Adam, {threads} threads, "
+                    f"{hardware}" + ("; this is the default here" if is_default else "")
+                    + f"; peak RSS {train['peak_rss_mib']:.0f} MiB"),
+                train["runs"], train["spread"], None if label == "fp32 NCHW" else base,
+                None if label == "fp32 NCHW" else train["images_per_s"] / base, goal, met)
     return figures

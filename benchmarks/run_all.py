@@ -10,6 +10,13 @@ This script only aggregates: it adds a header with the machine (CPU model from /
 load average before and after), the versions and the date, and writes both files (``results.json``:
 ``{figure name: figure, ..., "header": {...}, "errors": {suite: error}}``). A benchmark that raises is
 recorded as failed (with its error) and the others still run.
+
+Timings need a quiet machine (two cores are shared by everything that runs). Before each suite this script
+waits (up to ``--max-wait`` seconds) for the 1-minute load average to fall below `QUIET_LOAD` (0.5) — the
+previous suite's own load decays in a minute or two — and writes that load next to every figure of the
+suite. A suite that starts above it has its figures marked ``valid: false`` (shown in RESULTS.md); when the
+machine is busy at the very start the run is refused (exit 3) unless ``--allow-busy``. Run nothing else
+(tests, other benchmarks, training) during ``make bench``.
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
+
+QUIET_LOAD = 0.5  # 1-minute load average below which a timing is taken as valid
 
 # name → (module, keyword arguments of its measure()) — sized so that the whole run stays under ~10 min.
 SUITES: dict[str, tuple[str, dict]] = {
@@ -131,6 +140,16 @@ def profile_top_ops(name: str) -> str | None:
     return None
 
 
+def wait_for_quiet(max_wait: float, poll: float = 5.0) -> float:
+    """Wait until the 1-minute load average is below `QUIET_LOAD` (at most ``max_wait`` s); return it."""
+    deadline = time.monotonic() + max_wait
+    load = os.getloadavg()[0]
+    while load >= QUIET_LOAD and time.monotonic() < deadline:
+        time.sleep(poll)
+        load = os.getloadavg()[0]
+    return round(load, 2)
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -139,6 +158,19 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def cpu_flags() -> str:
+    """The CPU's vector/matrix extensions that matter for the precision policy (from /proc/cpuinfo)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = line.split(":", 1)[1].split()
+                wanted = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2", "avx_vnni")]
+                return " ".join(wanted) + ("" if any("bf16" in f for f in flags) else " (no bf16 instructions)")
+    except OSError:
+        pass
+    return ""
 
 
 def ram_gib() -> float | None:
@@ -231,23 +263,27 @@ def _fmt(value, digits: int = 3) -> str:
 
 def markdown(results: dict) -> str:
     head = results["header"]
+    invalid = [name for name, fig in results["figures"].items() if fig.get("valid") is False]
     lines = ["# Benchmark results", "",
              f"Written by `make bench` (`benchmarks/run_all.py`) on {head['date']}, commit `{head['commit'][:12]}`.", "",
-             f"- machine: {head['cpu']}, {head['cores']} cores, {head['ram_gib']} GiB RAM",
-             f"- load average (1 / 5 / 15 min) before: {head['load_before']}, after: {head['load_after']} "
-             "(the machine was shared with other jobs: absolute times include waiting for CPUs; every ratio is "
-             "against a reference timed in the same run, mostly interleaved with ours)",
+             f"- machine: {head['cpu']}, {head['cores']} cores, {head['ram_gib']} GiB RAM"
+             + (f", CPU flags: {head['cpu_flags']}" if head.get("cpu_flags") else ""),
+             f"- load average (1 / 5 / 15 min) before: {head['load_before']}, after: {head['load_after']}; each "
+             f"suite started once the 1-minute load was below {QUIET_LOAD} (column `load`); "
+             + (f"**{len(invalid)} figures were taken above it and are marked invalid**"
+                if invalid else "every figure was taken on a quiet machine"),
              "- versions: " + ", ".join(f"{k} {v}" for k, v in head["versions"].items()),
              f"- total time: {head['seconds']:.0f} s ("
              + ", ".join(f"{k} {v:.0f} s" for k, v in head["suite_seconds"].items()) + ")", "",
              "Value = median over the runs; spread = inter-quartile range of the runs (same unit); ratio = "
              "reference / ours for times (a speed-up), ours / reference for rates.", "",
-             "| figure | value | unit | spread | reference | ratio | goal | met | runs |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| figure | value | unit | spread | reference | ratio | goal | met | runs | load |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, fig in results["figures"].items():
+        load = _fmt(fig.get("load")) + ("" if fig.get("valid", True) else " (invalid)")
         lines.append(f"| {name} | {_fmt(fig.get('value'))} | {fig.get('unit', '')} | {_fmt(fig.get('spread'), 2)} "
                      f"| {_fmt(fig.get('reference_value'))} | {_fmt(fig.get('ratio'))} | {fig.get('goal') or '–'} "
-                     f"| {_fmt(fig.get('met'))} | {_fmt(fig.get('runs'))} |")
+                     f"| {_fmt(fig.get('met'))} | {_fmt(fig.get('runs'))} | {load} |")
     lines += ["", "## Notes", ""]
     for name, fig in results["figures"].items():
         if fig.get("note"):
@@ -269,6 +305,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default=",".join(SUITES), help="comma-separated suites: " + ", ".join(SUITES))
     parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--max-wait", type=float, default=240.0,
+                        help=f"seconds to wait before each suite for the 1-min load to fall below {QUIET_LOAD}")
+    parser.add_argument("--allow-busy", action="store_true",
+                        help="measure even when the machine is busy at the start (figures marked invalid)")
     parser.add_argument("--render-only", action="store_true",
                         help="rewrite RESULTS.md from the existing results.json without measuring")
     args = parser.parse_args()
@@ -280,19 +320,27 @@ def main() -> None:
         (args.out / "RESULTS.md").write_text(markdown(results))
         return
     started = time.perf_counter()
+    start_load = wait_for_quiet(args.max_wait)
+    if start_load >= QUIET_LOAD and not args.allow_busy:
+        print(f"run_all: error: 1-minute load average {start_load} >= {QUIET_LOAD} after waiting "
+              f"{args.max_wait:.0f} s: something else is running; stop it (or pass --allow-busy to mark the "
+              "figures invalid)", file=sys.stderr)
+        sys.exit(3)
     header = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "commit": git_commit(),
               "cpu": cpu_model(), "cores": os.cpu_count(), "ram_gib": ram_gib(), "versions": versions(),
-              "load_before": [round(v, 2) for v in os.getloadavg()], "suite_seconds": {}}
+              "load_before": [round(v, 2) for v in os.getloadavg()], "suite_seconds": {},
+              "cpu_flags": cpu_flags()}
     figures: dict[str, dict] = {}
     errors: dict[str, str] = {}
     for name in [n.strip() for n in args.only.split(",") if n.strip()]:
-        print(f"== {name}", flush=True)
+        load = wait_for_quiet(args.max_wait)
+        print(f"== {name} (1-min load {load})", flush=True)
         suite, seconds, error = run_suite(name)
         header["suite_seconds"][name] = round(seconds, 1)
         for key, fig in suite.items():
             if key in figures:  # two suites measure a figure of the same name: keep both, apart
                 key = f"{name}: {key}"
-            figures[key] = {**fig, "suite": name}
+            figures[key] = {**fig, "suite": name, "load": load, "valid": load < QUIET_LOAD}
             print(f"   {key}: {_fmt(fig.get('value'))} {fig.get('unit', '')} (ratio {_fmt(fig.get('ratio'))}, "
                   f"goal {fig.get('goal') or '–'}, met {_fmt(fig.get('met'))})", flush=True)
         if error:

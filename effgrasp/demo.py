@@ -1,6 +1,6 @@
 """``make demo``: the whole job on the built-in synthetic scenes, on a CPU, in minutes.
 
-    python -m effgrasp.demo [epochs=12] [scenes_train=400] [output_size=160] ...
+    python -m effgrasp.demo [epochs=20] [scenes_train=400] [output_size=160] ...
 
 1. Generates pybullet scenes (`effgrasp.synth.generate_scenes`) of the training object families and of
    unseen test objects under ``data_dir`` (reused when a previous run made them with the same settings).

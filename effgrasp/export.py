@@ -2,8 +2,10 @@
 
     effgrasp-export ckpt_path=FILE out=FILE.onnx
 
-The exported graph is run with ONNX Runtime on random input and compared with the eager network;
-success is reported only when the largest absolute difference is at most ``atol`` (1e-4).
+The export is fp32 whatever precision the model trained and runs with in PyTorch (`effgrasp.precision`:
+bf16 autocast is a runtime choice, not part of the weights): the graph is traced from the fp32 eager network
+in NCHW, run with ONNX Runtime on random input and compared with that fp32 eager network; success is
+reported only when the largest absolute difference is at most ``atol`` (1e-4).
 Inputs: ``image`` (B, C, S, S) float32; outputs ``q``, ``cos``, ``sin``, ``width``, each (B, 1, S, S).
 """
 

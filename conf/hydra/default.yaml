@@ -8,3 +8,7 @@ job:
 job_logging:
   root:
     level: INFO
+  # Logs go to stderr, so that a command's stdout holds only its result (effgrasp-predict prints JSON).
+  handlers:
+    console:
+      stream: ext://sys.stderr

@@ -1,0 +1,220 @@
+"""The precision policy (effgrasp/precision.py), channels_last, and checkpoint selection with ties broken by val loss."""
+
+from __future__ import annotations
+
+import json
+
+import lightning as L
+import pytest
+import torch
+from compose import compose_config
+from hydra.utils import instantiate
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from torch.utils.data import DataLoader
+
+from effgrasp import precision as policy
+from effgrasp.data.datamodule import collate_grasps
+from effgrasp.models.baselines import GGCNN2
+from effgrasp.module import GraspModule, selection_score
+
+
+@pytest.fixture
+def fresh_policy(monkeypatch):
+    """`default_precision` with its per-process cache cleared before and after the test."""
+    policy.default_precision.cache_clear()
+    yield monkeypatch
+    policy.default_precision.cache_clear()
+
+
+@pytest.mark.parametrize("has_bf16, expected", [(True, "bf16-mixed"), (False, "32-true")])
+def test_cpu_rule_follows_bf16_matrix_instructions(fresh_policy, has_bf16, expected):
+    fresh_policy.setattr(policy, "cpu_has_bf16_matmul", lambda: has_bf16)
+    assert policy.default_precision("cpu") == expected
+
+
+@pytest.mark.parametrize("cuda, bf16, expected", [(True, True, "bf16-mixed"), (True, False, "16-mixed"),
+                                                  (False, False, "16-mixed")])
+def test_gpu_rule(fresh_policy, cuda, bf16, expected):
+    fresh_policy.setattr(torch.cuda, "is_available", lambda: cuda)
+    fresh_policy.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: bf16)
+    assert policy.default_precision("gpu") == expected
+
+
+def test_auto_rule_picks_the_gpu_rule_only_with_cuda(fresh_policy):
+    fresh_policy.setattr(torch.cuda, "is_available", lambda: False)
+    fresh_policy.setattr(policy, "cpu_has_bf16_matmul", lambda: False)
+    assert policy.default_precision("auto") == "32-true"
+
+
+def test_choice_is_logged_once(fresh_policy, caplog):
+    fresh_policy.setattr(policy, "cpu_has_bf16_matmul", lambda: False)
+    with caplog.at_level("INFO", logger="effgrasp.precision"):
+        for _ in range(3):
+            policy.default_precision("cpu")
+    assert sum("precision 32-true" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_bf16_detection_matches_the_cpu_flags():
+    """torch's detection agrees with /proc/cpuinfo (AVX512-BF16 or AMX-BF16 flags)."""
+    try:
+        flags = next(line for line in open("/proc/cpuinfo") if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        pytest.skip("no /proc/cpuinfo flags on this machine")
+    assert policy.cpu_has_bf16_matmul() == ("avx512_bf16" in flags or "amx_bf16" in flags)
+
+
+def test_trainer_configs_resolve_to_the_policy_and_overrides_win():
+    cpu = compose_config("train", ["data=synthetic"])
+    assert cpu.trainer.precision == policy.default_precision("cpu")
+    assert compose_config("train", ["data=synthetic", "trainer.precision=32"]).trainer.precision == 32
+    assert compose_config("train", ["data=synthetic", "trainer.precision=bf16-mixed"]).trainer.precision == "bf16-mixed"
+    assert compose_config("eval", ["ckpt_path=x"]).trainer.precision == policy.default_precision("cpu")
+    gpu = compose_config("train", ["data=synthetic", "trainer=gpu"])
+    assert gpu.trainer.precision in ("bf16-mixed", "16-mixed")
+    ddp = compose_config("train", ["data=synthetic", "trainer=ddp"])
+    assert ddp.trainer.precision == policy.default_precision("auto")
+
+
+def test_autocast_dtypes():
+    assert policy.autocast_dtype("bf16-mixed") is torch.bfloat16
+    assert policy.autocast_dtype("16-mixed") is torch.float16
+    assert policy.autocast_dtype(32) is None and policy.autocast_dtype("32-true") is None
+    with pytest.raises(ValueError, match="precision 'fp8'"):
+        policy.autocast_dtype("fp8")
+
+
+@pytest.mark.parametrize("precision, atol", [("32-true", 1e-5), ("bf16-mixed", 5e-2)])
+def test_run_net_matches_the_fp32_eager_net(precision, atol):
+    torch.manual_seed(0)
+    net = GGCNN2(in_channels=4).eval()
+    x = torch.randn(2, 4, 64, 64)
+    with torch.no_grad():
+        reference = net(x)
+        maps = policy.run_net(policy.prepare_net(net), x, precision)
+    for key, value in maps.items():
+        assert value.dtype == torch.float32 and value.is_contiguous()
+        assert torch.allclose(value, reference[key], atol=atol), key
+
+
+def test_module_runs_channels_last_and_returns_fp32_maps_under_autocast():
+    module = GraspModule(GGCNN2(in_channels=4))
+    conv_weights = [p for p in module.net.parameters() if p.dim() == 4]
+    assert conv_weights and all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights)
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
+        maps = module(torch.randn(1, 4, 32, 32))
+    assert all(v.dtype == torch.float32 for v in maps.values())
+    # BatchNorm statistics and parameters stay fp32 under bf16-mixed
+    assert all(p.dtype == torch.float32 for p in module.parameters())
+    plain = GraspModule(GGCNN2(in_channels=4), channels_last=False)
+    assert all(p.is_contiguous() for p in plain.net.parameters())
+
+
+# --- checkpoint selection -----------------------------------------------------------------------------------
+
+@settings(max_examples=300, deadline=None)
+@given(n=st.integers(1, 100_000), a=st.integers(0, 100_000), b=st.integers(0, 100_000),
+       loss_a=st.floats(0, 1e6), loss_b=st.floats(0, 1e6))
+def test_selection_score_is_accuracy_first_then_lower_loss(n, a, b, loss_a, loss_b):
+    a, b = min(a, n), min(b, n)
+    score_a, score_b = selection_score(a / n, loss_a, n), selection_score(b / n, loss_b, n)
+    if a != b:
+        assert (score_a > score_b) == (a > b)
+    elif loss_a < loss_b:
+        assert score_a >= score_b  # never prefers the higher loss
+        if loss_b / (1 + loss_b) - loss_a / (1 + loss_a) > 1e-6:
+            assert score_a > score_b  # and prefers the lower one whenever float64 resolves the difference
+
+
+def test_selection_score_worked_example():
+    # 4 val images: 1.0 with loss 0.3 beats 1.0 with loss 0.5; 0.75 with loss 0 loses to both
+    assert selection_score(1.0, 0.3, 4) == pytest.approx(1.0 - 0.125 * 0.3 / 1.3)
+    assert selection_score(1.0, 0.3, 4) > selection_score(1.0, 0.5, 4) > selection_score(0.75, 0.0, 4)
+
+
+class ScriptedVal(L.LightningModule):
+    """Logs scripted val/acc and val/loss per epoch, and val/select as GraspModule does."""
+
+    ACC = (0.5, 1.0, 1.0, 1.0, 0.75)
+    LOSS = (0.9, 0.5, 0.3, 0.4, 0.2)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+
+    def training_step(self, batch, batch_idx):
+        return (self.weight * batch).sum()
+
+    def validation_step(self, batch, batch_idx):
+        pass
+
+    def on_validation_epoch_end(self):
+        if self.trainer.sanity_checking:
+            return
+        epoch = self.current_epoch
+        self.log("val/acc", self.ACC[epoch])
+        self.log("val/loss", self.LOSS[epoch])
+        self.log("val/select", selection_score(self.ACC[epoch], self.LOSS[epoch], 4))
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.0)
+
+
+def test_checkpoint_config_keeps_the_lowest_loss_among_saturated_epochs(tmp_path):
+    """With the project's callbacks config, a val set that saturates at 1.0 from epoch 1 selects epoch 2
+    (acc 1.0, lowest loss among the perfect epochs), not the first perfect epoch, nor epoch 4 (lower loss
+    but lower accuracy)."""
+    cfg = compose_config("train", ["data=synthetic", "~callbacks.progress_bar", "~callbacks.lr_monitor"], tmp_path)
+    callbacks = [instantiate(node) for node in cfg.callbacks.values() if node is not None]
+    trainer = L.Trainer(max_epochs=5, logger=False, callbacks=callbacks, enable_progress_bar=False,
+                        enable_model_summary=False, num_sanity_val_steps=0)
+    data = DataLoader(torch.ones(2, 1), batch_size=1)
+    trainer.fit(ScriptedVal(), data, data)
+    assert "epoch002" in trainer.checkpoint_callback.best_model_path, trainer.checkpoint_callback.best_model_path
+
+
+def test_module_logs_val_select_from_its_own_acc_and_loss():
+    """GraspModule's val/select equals selection_score of the val/acc, val/loss and image count it logs."""
+    torch.manual_seed(0)
+    size = 32
+    items = []
+    for index in range(3):
+        square = torch.tensor([[[10.0, 10.0], [20.0, 10.0], [20.0, 14.0], [10.0, 14.0]]]) + index
+        items.append({"image": torch.randn(4, size, size), "q": torch.rand(1, size, size),
+                      "cos": torch.rand(1, size, size), "sin": torch.rand(1, size, size),
+                      "width": torch.rand(1, size, size), "polygons": square, "index": index})
+    loader = DataLoader(items, batch_size=2, collate_fn=collate_grasps)
+    module = GraspModule(GGCNN2(in_channels=4), min_distance=2, threshold=0.0)
+    trainer = L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
+    logged = trainer.validate(module, loader, verbose=False)[0]
+    expected = selection_score(logged["val/acc"], logged["val/loss"], 3)
+    assert logged["val/select"] == pytest.approx(expected, abs=1e-6)
+    # and val/loss is the batch-size-weighted mean over the 3 images (batches of 2 and 1)
+    with torch.no_grad():
+        from effgrasp.module import grasp_loss
+
+        batches = list(loader)
+        losses = [float(grasp_loss(module(b["image"]), b)["loss"]) for b in batches]
+    assert logged["val/loss"] == pytest.approx((2 * losses[0] + losses[1]) / 3, rel=1e-5)
+    json.dumps(logged)  # plain numbers
+
+
+@pytest.mark.slow
+def test_demo_sized_runs_agree_in_fp32_and_bf16(tmp_path):
+    """`make demo`-sized runs (same scenes, epochs and seed, no time cap) in fp32 and in bf16-mixed reach test
+    top-1 within 3 points on the unseen objects. On a CPU without bf16 instructions the bf16 run is emulated
+    and several times slower (tens of minutes): run with `make test-full` on a bf16 machine or a GPU."""
+    import subprocess
+    import sys
+
+    results = {}
+    for precision in ("32-true", "bf16-mixed"):
+        run_dir = tmp_path / precision
+        done = subprocess.run(
+            [sys.executable, "-m", "effgrasp.demo", f"data_dir={tmp_path / 'scenes'}", f"hydra.run.dir={run_dir}",
+             "max_time=00:03:00:00", f"train_overrides=[trainer.precision={precision}]"],
+            capture_output=True, text=True, timeout=4 * 3600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        results[precision] = json.loads((run_dir / "metrics.json").read_text())["test"]["acc"]
+    assert results["32-true"] > 0.5 and results["bf16-mixed"] > 0.5, results
+    assert abs(results["32-true"] - results["bf16-mixed"]) <= 0.03, results
