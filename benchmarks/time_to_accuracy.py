@@ -114,7 +114,10 @@ def write_outputs(runs: list[dict], out: Path, budget_s: float, default: str, ou
             for row in run["curve"]:
                 writer.writerow([run["net"], run["precision"], row["seconds"], row["epoch"], row["step"],
                                  row["val_acc"], row["val_loss"]])
-    fmt = (lambda v: "–" if v is None else f"{v:.0f}")
+
+    def fmt(value: float | None) -> str:
+        return "–" if value is None else f"{value:.0f}"
+
     lines = [f"Time to accuracy: {budget_s / 60:.1f} min of training per run, synthetic scenes at "
              f"{output_size}² (train objects; test = unseen objects), batch 8; default precision here: "
              f"`{default}` (fp32 = `trainer.precision=32-true module.channels_last=false`).", "",
