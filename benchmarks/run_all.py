@@ -48,6 +48,7 @@ SUITES: dict[str, tuple[str, dict]] = {
     "model": ("bench_model", {"threads": 2, "runs": 10}),
     "synth": ("bench_synth", {"scenes": 30, "trial_scenes": 8, "per_class": 5}),
     "core": ("bench_core", {}),
+    "detector": ("bench_detector", {"threads": 2, "repeats": 20}),
 }
 
 # What limits a figure when its goal is missed (from profiling this code base); printed in RESULTS.md next to
@@ -295,6 +296,9 @@ def markdown(results: dict) -> str:
             lines.append(f"- **{name}**: {LIMITS.get(name, 'not analysed yet')}")
             if results["profiles"].get(name):
                 lines += ["", "  ```", *("  " + row for row in results["profiles"][name].splitlines()), "  ```"]
+    compile_notes = HERE / "compile.md"
+    if compile_notes.is_file():  # written by bench_compile.py (minutes of compilation: not part of make bench)
+        lines += ["", compile_notes.read_text().strip()]
     if results["errors"]:
         lines += ["", "## Benchmarks that failed", ""]
         lines += [f"- `{suite}`: {error}" for suite, error in results["errors"].items()]
