@@ -32,6 +32,11 @@ TTA_MIN ?= 30
 bench-tta: $(STAMP)
 	$(PY) benchmarks/time_to_accuracy.py --budget-min $(TTA_MIN)
 
+# Synthetic pretraining into weights/ (effgrasp/pretrain.py; e.g. PRETRAIN_ARGS="--budget-min 60 --scenes 4000").
+.PHONY: pretrain
+pretrain: $(STAMP)
+	$(PY) -m effgrasp.pretrain $(PRETRAIN_ARGS)
+
 reproduce-smoke: $(STAMP)
 	$(PY) -m experiments.reproduce_smoke --out outputs/reproduce-smoke
 

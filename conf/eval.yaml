@@ -3,7 +3,8 @@
 defaults:
   - data: cornell
   - trainer: cpu
-  - logger: csv
+  # no logger unless asked for (logger=csv|tensorboard|wandb): the figures go to metrics.json
+  - logger: null
   - paths: default
   - hydra: default
   - _self_
@@ -16,4 +17,3 @@ ckpt_path: ???
 split: test
 # Simulated grasp trials of the top-1 grasps (synthetic scenes with scene.json only).
 sgt: false
-logger: null

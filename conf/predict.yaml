@@ -23,3 +23,18 @@ max_pixels: 50000000
 overwrite: false
 # null: this hardware's default precision (effgrasp/precision.py), as training ran; or 32-true, bf16-mixed, 16-mixed.
 precision: null
+# Camera intrinsics of the images (pixels): {fx: .., fy: .., cx: .., cy: ..}, [fx, fy, cx, cy] or a 3x3 K;
+# with a depth image each grasp also gets position_m (camera frame, metres), yaw_deg, opening_m, jaw_m.
+intrinsics: null
+# Or a camera file (YAML / JSON with fx, fy, cx, cy or K, optionally under `camera:`; a scene.json works).
+camera: null
+# auto: with intrinsics and depth, resample the input so that objects appear at the checkpoint's training
+# pixel scale (metres per pixel at the table); off: the plain centre crop. crop_size, when set, wins.
+rescale: auto
+# Radius (pixels) of the window whose median valid depth gives a grasp's depth.
+depth_window: 3
+# Folder / glob mode: images per forward pass, and whether to write the PNGs too (null: only for one image).
+batch_size: 8
+save_images: null
+progress: true
+device: cpu

@@ -1,12 +1,16 @@
 # effgrasp-synth: synthetic pybullet scenes in the Jacquard on-disk format.
 #   effgrasp-synth out=DIR scenes=N res=300 seed=S objects=train|test
+#   effgrasp-synth randomize=true ...   (domain randomisation, see effgrasp/randomize.py; also writes
+#                                         0_<id>_stereo_depth.tiff, the noisy sensor depth, holes = 0)
 # Writes DIR/<id>/{0_<id>_RGB.png, 0_<id>_perfect_depth.tiff, 0_<id>_mask.png, 0_<id>_grasps.txt, scene.json}.
 defaults:
+  - paths: default
   # log to the terminal only: no synth.log in the working directory
   - override hydra/job_logging: stdout
   - _self_
 
-out: data/synth/${objects}
+# Where data=synthetic reads (data.root = .../synthetic/train, data.test_root = .../synthetic/test).
+out: ${paths.data_dir}/synthetic/${objects}
 scenes: 100
 res: 300
 seed: 0
@@ -28,6 +32,38 @@ max_attempts: 20
 camera_height: 0.6
 view_width: 0.4
 progress: true
+# Domain randomisation: off keeps the fixed top-down camera above (the same bytes as before it existed).
+# On, every scene draws camera (scale, FOV, tilt, principal point), table (height, tilt), objects (count,
+# size, clutter), lighting/colours/textures and a depth-sensor model from the ranges below (each [low, high];
+# fields of effgrasp.randomize.Randomization, whose docstring gives the units), and stores every drawn value
+# in scene.json under "randomization". Sizes in pixels are at res=300 and scale with res.
+randomize: false
+randomization:
+  px_per_m: [200.0, 1700.0]
+  fov_deg: [40.0, 70.0]
+  tilt_deg: [0.0, 5.0]
+  principal_px: [-6.0, 6.0]
+  table_height: [-0.05, 0.05]
+  table_tilt_deg: [0.0, 2.0]
+  objects: [1, 2]
+  extent: [0.03, 0.15]
+  distractors: [0, 3]
+  distractor_size: [0.01, 0.04]
+  noise_sigma0: [0.0005, 0.0015]
+  noise_sigma2: [0.0005, 0.0025]
+  quant_step2: [0.0005, 0.002]
+  edge_drop: [0.5, 1.0]
+  edge_dilate_px: [0, 2]
+  holes: [0, 20]
+  hole_radius_px: [1.0, 4.0]
+  table_rgb: [0.2, 0.95]
+  table_texture: 0.5
+  light_elevation_deg: [35.0, 90.0]
+  light_intensity: [0.4, 0.8]
+  ambient: [0.4, 0.8]
+  white_balance: [0.85, 1.15]
+  gamma: [0.8, 1.25]
+  rgb_noise: [0.0, 4.0]
 # Parallel-jaw gripper (metres, degrees); see effgrasp.pybullet_scene.Gripper.
 gripper:
   max_opening: 0.085

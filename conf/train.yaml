@@ -16,7 +16,17 @@ defaults:
 
 task_name: train
 seed: 0
-# null: start fresh; "last": resume from <run dir>/checkpoints/last.ckpt; or a path.
+# Resume an interrupted run (weights, optimiser, epoch, callbacks): null = start fresh; "last" =
+# <run dir>/checkpoints/last.ckpt (pass the old run's hydra.run.dir too); or a checkpoint path.
 ckpt_path: null
+# Fine-tune: a NEW run whose network starts from the net weights of any effgrasp checkpoint (e.g.
+# weights/effgrasp-d.ckpt), with a fresh optimiser and epoch 0. The checkpoint's model config and
+# data.modality are used unless given on the command line (model=..., model.KEY=..., data.modality=...);
+# a layer of another shape is a one-line error naming it. Not a resume: that is ckpt_path (effgrasp/finetune.py).
+init_from: null
+# freeze: encoder keeps the encoder (the models' encoder(): the down-sampling path up to the bottleneck)
+# fixed, BatchNorm included, for the first freeze_epochs epochs; null trains everything from the start.
+freeze: null
+freeze_epochs: 1
 # Run trainer.test with the val-selected checkpoint after fitting.
 test: true

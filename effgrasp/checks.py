@@ -20,10 +20,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from effgrasp.data.sample import MODALITY_CHANNELS, SPLIT_KINDS
 from effgrasp.errors import ConfigError, RunDirError
 
-MODALITIES = ("d", "rgb", "rgbd")
-SPLITS = ("image", "object", "all")
+MODALITIES = tuple(MODALITY_CHANNELS)
 SIGMAS = ("pixels", "relative")
 CACHES = (None, "memory", "disk")
 # EffGraspNet, GR-ConvNet and GG-CNN2 down-sample twice by 2 and up-sample back: the side must divide by 4.
@@ -104,7 +104,7 @@ def check_data(data: DictConfig | None) -> None:
            f"integer >= {MIN_OUTPUT_SIZE} divisible by {OUTPUT_SIZE_MULTIPLE} (the nets down-sample by 4)")
     _check(data, "data.", "batch_size", _int_at_least(1), "integer >= 1")
     _check(data, "data.", "num_workers", _int_at_least(0), "integer >= 0")
-    _check(data, "data.", "split", lambda v: v in SPLITS, f"one of {', '.join(SPLITS)}")
+    _check(data, "data.", "split", lambda v: v in SPLIT_KINDS, f"one of {', '.join(SPLIT_KINDS)}")
     _check(data, "data.", "n_folds", _int_at_least(2), "integer >= 2")
     if "fold" in data:
         n_folds = data.get("n_folds", 5)

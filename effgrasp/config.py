@@ -24,12 +24,12 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from effgrasp.data.sample import MODALITY_CHANNELS
 from effgrasp.errors import USER_ERRORS, CheckpointError  # noqa: F401  (CheckpointError raised here)
 from effgrasp.precision import default_precision
 
 log = logging.getLogger("effgrasp")
 
-MODALITY_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}
 # The Hydra configs of the checkout (the package is installed editable from it), as an absolute path so
 # that the console scripts work from any working directory.
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
@@ -79,11 +79,6 @@ def write_json(path: Path, payload: dict) -> None:
     """Write ``payload`` as indented JSON, creating the parent folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2, sort_keys=False, default=float) + "\n")
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of trainable parameters."""
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
 def load_checkpoint(path: Path | str) -> tuple[nn.Module, dict[str, Any]]:

@@ -25,19 +25,19 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from effgrasp.checks import check_train_config
 from effgrasp.config import (
     CONF_DIR,
-    count_parameters,
     git_commit,
     load_checkpoint,
     run_entry_point,
     task_overrides,
     write_json,
 )
+from effgrasp.models.blocks import count_parameters
 from effgrasp.module import GraspModule
-from effgrasp.train import instantiate_group, stage_figures
+from effgrasp.runs import instantiate_group, stage_figures
 
 log = logging.getLogger("effgrasp.eval")
 
-SPLITS = ("test", "val", "all")
+EVAL_PARTS = ("test", "val", "all")  # which part of the data `evaluate` scores (``split=``)
 # Data settings that define which samples fall in which part, or what the net sees.
 SPLIT_KEYS = ("split", "n_folds", "fold", "val_fraction", "seed")
 INPUT_KEYS = ("modality", "output_size")
@@ -93,8 +93,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     started = time.time()
     check_train_config(cfg)
     split = cfg.split
-    if split not in SPLITS:
-        raise ValueError(f"split={split!r}: expected one of {', '.join(SPLITS)}")
+    if split not in EVAL_PARTS:
+        raise ValueError(f"split={split!r}: expected one of {', '.join(EVAL_PARTS)}")
     output_dir = Path(cfg.paths.output_dir)
     net, info = load_checkpoint(cfg.ckpt_path)
 

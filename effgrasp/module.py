@@ -18,9 +18,8 @@ from torchmetrics import MeanMetric
 
 from effgrasp.metrics import GraspSuccessRate
 from effgrasp.precision import float_maps, prepare_net, to_channels_last
-from effgrasp.representation import decode
+from effgrasp.representation import MAP_KEYS, decode
 
-MAP_KEYS = ("q", "cos", "sin", "width")
 # Decoder settings and their defaults, as `GraspModule` takes them and checkpoints save them.
 DECODE_DEFAULTS = {"min_distance": 10, "threshold": 0.1, "smooth_sigma": 2.0, "max_width_px": 150.0,
                    "jaw_ratio": 0.5}

@@ -1,48 +1,83 @@
-"""``effgrasp-predict``: grasps for your own RGB and/or depth image.
+"""``effgrasp-predict``: grasps for your own RGB and/or depth images — a thin wrapper over `effgrasp.detector`.
 
     effgrasp-predict ckpt_path=FILE rgb=FILE depth=FILE [depth_scale=0.001] [out=DIR] [k=5]
+        [intrinsics='{fx: 615, fy: 615, cx: 319.5, cy: 239.5}' | camera=FILE.yaml|json] [rescale=auto|off]
+    effgrasp-predict ckpt_path=FILE rgb=DIR|'GLOB' depth=DIR|'GLOB' [batch_size=8] [out=DIR]
 
-The image is cropped and resized as the eval transform does (a centre square of side
-``crop_size``, default the shorter side, resized to the network input), the network's maps are
-decoded, and the grasps are mapped back to the original pixels. Prints a JSON list of the top-k
-grasps ``{cx, cy, angle_deg, length_px, jaw_px, score}`` (pixels of the input image; angle
-counter-clockwise from the image x-axis, as seen) and writes ``<stem>_grasps.png`` (the grasps drawn
-on the image), ``<stem>_maps.png`` (q / angle / width maps) and ``<stem>_grasps.json`` into ``out``.
+One image (``rgb`` / ``depth`` are files): the image goes through `effgrasp.detector.GraspDetector` (the
+eval crop/resize of training, the network at this hardware's default precision, decode, grasps mapped
+back to the input's pixels). Prints a JSON list of the top-k grasps ``{cx, cy, angle_deg, length_px,
+jaw_px, score}`` (pixels of the input image; angle counter-clockwise from the image x-axis, as seen) and
+writes ``<stem>_grasps.png`` (the grasps drawn on the image), ``<stem>_maps.png`` (q / angle / width maps)
+and ``<stem>_grasps.json`` into ``out``. With ``intrinsics=`` or ``camera=`` (and a depth image) each grasp
+also gets ``position_m`` (camera frame, OpenCV: x right, y down, z forward; metres), ``yaw_deg``
+(= -angle_deg mod 180), ``opening_m``, ``jaw_m`` and ``approach`` (see `effgrasp.detector`).
+
+Folders and globs (``rgb`` and/or ``depth`` a directory — its files, not recursive — or a glob pattern
+with ``*``, ``?``, ``[`` or ``**``, quoted for the shell): images are processed in batches of ``batch_size``
+with a progress bar, one ``<stem>_grasps.json`` per image (the PNGs only with ``save_images=true``) plus
+``predict_summary.json`` (images, seconds, images/s, one line per image). Pairing rule:
+
+- RGB files: ``.png``/``.jpg``/``.jpeg``; depth files: ``.tiff``/``.tif``/``.npy``, or a ``.png`` whose
+  name ends in a depth tag. When ``rgb`` and ``depth`` name the same folder or pattern, a file's role comes
+  from its name; otherwise every image file ``depth`` matches is a depth image. Files named
+  ``*_mask``, ``*_grasps`` and ``*_maps`` are ignored.
+- The pairing key of a file is its name without extension and without one role tag at its end
+  (case-insensitive): RGB tags ``_rgb -rgb _color _colour _image``, depth tags ``_perfect_depth
+  _stereo_depth _depth -depth``; Cornell's ``pcdNNNNr`` / ``pcdNNNNd`` pair on ``pcdNNNN``. An RGB file and a
+  depth file pair when their keys are equal; each RGB file needs exactly one depth partner (when depth is
+  given), and two files of one role with the same key are refused (pick one with a glob, e.g.
+  ``depth='scenes/*/*_perfect_depth.tiff'``). Outputs are named after the RGB file (the depth file without RGB).
 
 Depth: TIFF (float metres), NPY, or 16-bit PNG; ``depth_scale`` multiplies the stored values to give
-metres (0.001 for millimetres). Holes (NaN, 0) are inpainted.
+metres (0.001 for millimetres). Holes (NaN, 0) are inpainted for the network and ignored for the metric
+fields. Existing outputs are never overwritten (all are checked before any work) unless ``overwrite=true``.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import logging
-import math
+import re
+import time
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import cv2
 import hydra
 import numpy as np
 import tifffile
-import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from PIL import Image
 
-from effgrasp.checks import check_predict_config
-from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
-from effgrasp.data.files import inpaint_depth
-from effgrasp.data.sample import network_input
-from effgrasp.data.transforms import SampleTransform
+from effgrasp.checks import _check, _int_at_least, check_predict_config
+from effgrasp.config import CONF_DIR, run_entry_point
+from effgrasp.detector import (
+    MAX_PLAUSIBLE_DEPTH_M,  # noqa: F401  (re-exported: the limits of the depth check)
+    MIN_PLAUSIBLE_DEPTH_M,  # noqa: F401
+    RESCALE_MODES,
+    Detection,
+    GraspDetector,
+    Intrinsics,
+    as_depth,
+    as_rgb,
+    load_camera_file,
+    parse_intrinsics,
+)
 from effgrasp.errors import InputError
-from effgrasp.module import decode_settings
-from effgrasp.precision import prepare_net, run_net
-from effgrasp.representation import decode
 from effgrasp.viz import draw_grasps, save_maps
 
 log = logging.getLogger("effgrasp.predict")
 
-# Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
-MAX_PLAUSIBLE_DEPTH_M = 20.0
-MIN_PLAUSIBLE_DEPTH_M = 0.02
+RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEPTH_SUFFIXES = (".tiff", ".tif", ".npy")
+RGB_TAGS = ("_rgb", "-rgb", "_color", "_colour", "_image")
+DEPTH_TAGS = ("_perfect_depth", "_stereo_depth", "_depth", "-depth")
+IGNORED_TAGS = ("_mask", "_grasps", "_maps")
+CORNELL_NAME = re.compile(r"^(pcd\d+)([rd])$", re.IGNORECASE)
+SUMMARY_NAME = "predict_summary.json"
 
 
 def check_size(shape: tuple[int, ...], path: Path, max_pixels: int) -> None:
@@ -54,21 +89,22 @@ def check_size(shape: tuple[int, ...], path: Path, max_pixels: int) -> None:
 
 
 def image_header_shape(path: Path) -> tuple[int, int] | None:
-    """(H, W) of a PNG/JPEG read from its header without decoding the pixels (None when unknown)."""
-    data = path.read_bytes()[:64 * 1024]
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
-        return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
-    if data[:2] == b"\xff\xd8":
-        k = 2
-        while k + 9 < len(data):
-            if data[k] != 0xFF:
-                k += 1
-                continue
-            marker, length = data[k + 1], int.from_bytes(data[k + 2:k + 4], "big")
-            if marker in (0xC0, 0xC1, 0xC2):
-                return int.from_bytes(data[k + 5:k + 7], "big"), int.from_bytes(data[k + 7:k + 9], "big")
-            k += 2 + length
-    return None
+    """(H, W) of an image from its header, without decoding the pixels (None when Pillow cannot read it).
+
+    Pillow's ``Image.open`` is lazy: it parses the header and leaves the pixels undecoded. Its
+    decompression-bomb guard is lifted for this call alone, so that the caller's ``max_pixels`` check (a
+    one-line error naming the size) is what refuses huge images.
+    """
+    previous = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+    except (OSError, ValueError, SyntaxError):
+        return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = previous
+    return int(height), int(width)
 
 
 def read_rgb_input(path: Path, max_pixels: int) -> np.ndarray:
@@ -82,17 +118,11 @@ def read_rgb_input(path: Path, max_pixels: int) -> np.ndarray:
     if image is None:
         raise InputError(f"{path}: not a readable PNG/JPEG image")
     check_size(image.shape, path, max_pixels)
-    if image.dtype == np.uint16:
-        image = (image / 257.0).round().astype(np.uint8)
-    if image.dtype != np.uint8:
-        raise InputError(f"{path}: RGB image of dtype {image.dtype}; expected 8- or 16-bit")
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    elif image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    else:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    return image
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim == 3:
+        image = image[..., ::-1]
+    return as_rgb(image, str(path))
 
 
 def depth_header_shape(path: Path) -> tuple[int, ...] | None:
@@ -117,11 +147,12 @@ def depth_header_shape(path: Path) -> tuple[int, ...] | None:
 
 
 def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndarray:
-    """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes inpainted.
+    """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes (0, NaN, inf) as NaN.
 
     Refuses (with `InputError`): more than ``max_pixels`` pixels (checked from the header, before the
-    pixels are decoded), 8-bit or non-numeric data, no valid pixel (all NaN / zero), and a median depth
-    outside [`MIN_PLAUSIBLE_DEPTH_M`, `MAX_PLAUSIBLE_DEPTH_M`] after ``depth_scale`` (wrong units).
+    pixels are decoded), and what `effgrasp.detector.as_depth` refuses (8-bit or non-numeric data, no
+    valid pixel, an implausible median depth after ``depth_scale``). The detector inpaints the holes
+    for the network.
     """
     if not path.is_file():
         raise InputError(f"{path}: depth file not found")
@@ -145,108 +176,257 @@ def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndar
     except Exception as err:  # noqa: BLE001 - any decoder failure is a bad file
         raise InputError(f"{path}: depth file cannot be read ({type(err).__name__}: {err})") from err
     depth = np.asarray(depth)
-    if depth.ndim == 3 and depth.shape[2] == 1:
-        depth = depth[..., 0]
-    if depth.ndim != 2:
-        raise InputError(f"{path}: depth has shape {depth.shape}; expected a single-channel (H, W) image")
-    check_size(depth.shape, path, max_pixels)
-    if depth.dtype == np.uint8:
-        raise InputError(f"{path}: 8-bit depth cannot hold metric depth; give float metres or 16-bit millimetres "
-                         "with depth_scale=0.001")
-    if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
-        raise InputError(f"{path}: depth of dtype {depth.dtype}; expected float or 16-bit integers")
-    depth = depth.astype(np.float32) * np.float32(depth_scale)
-    valid = np.isfinite(depth) & (depth > 0)
-    if not valid.any():
-        raise InputError(f"{path}: depth has no valid pixel (all NaN or zero)")
-    median = float(np.median(depth[valid]))
-    if median > MAX_PLAUSIBLE_DEPTH_M:
-        raise InputError(f"{path}: median depth {median:.1f} m after depth_scale={depth_scale:g} is implausible; "
-                         "for depth in millimetres pass depth_scale=0.001")
-    if median < MIN_PLAUSIBLE_DEPTH_M:
-        raise InputError(f"{path}: median depth {median:.4f} m after depth_scale={depth_scale:g} is implausible; "
-                         "depth stored in metres needs depth_scale=1 (0.001 is for millimetres)")
-    return inpaint_depth(depth)
+    if depth.ndim >= 2:
+        check_size(depth.shape, path, max_pixels)
+    return as_depth(depth, depth_scale, str(path))
 
 
-def grasp_records(grasps: torch.Tensor, matrix: np.ndarray) -> list[dict]:
-    """(k, 6) decoded rows in network pixels → dicts in the input image's pixels (rows with score 0 dropped).
+# ----------------------------------------------------------------------------------------------- pairing
 
-    ``matrix`` is the (3, 3) input → network similarity of the eval transform (scale and shift only),
-    so the angle is unchanged and lengths divide by the scale.
-    """
-    scale = float(matrix[0, 0])
-    records = []
-    for cx, cy, angle, length, jaw, score in grasps.tolist():
-        if score <= 0:
+
+def is_pattern(value: str) -> bool:
+    """True when ``value`` is a glob pattern (holds ``*``, ``?`` or ``[``)."""
+    return any(ch in value for ch in "*?[")
+
+
+def is_many(value: str | None) -> bool:
+    """True when ``value`` names several images: a directory or a glob pattern."""
+    return bool(value) and (is_pattern(str(value)) or Path(str(value)).is_dir())
+
+
+def list_files(source: str) -> list[Path]:
+    """The files a directory holds (not recursive) or a glob pattern matches (``**`` recursive), sorted."""
+    if is_pattern(source):
+        found = [Path(p) for p in glob.glob(source, recursive=True)]
+    else:
+        found = list(Path(source).iterdir())
+    return sorted(p for p in found if p.is_file())
+
+
+def split_role(path: Path) -> tuple[str | None, str]:
+    """``(role, key)`` of an image file by its name: role ``"rgb"``, ``"depth"`` or None (not an input)."""
+    stem, suffix = path.stem, path.suffix.lower()
+    lower = stem.lower()
+    if suffix not in RGB_SUFFIXES + DEPTH_SUFFIXES or lower.endswith(IGNORED_TAGS):
+        return None, stem
+    cornell = CORNELL_NAME.match(stem)
+    if cornell:
+        return ("rgb" if cornell.group(2).lower() == "r" else "depth"), cornell.group(1)
+    for tag in DEPTH_TAGS:
+        if lower.endswith(tag):
+            return "depth", stem[:-len(tag)]
+    if suffix in DEPTH_SUFFIXES:
+        return "depth", stem
+    for tag in RGB_TAGS:
+        if lower.endswith(tag):
+            return "rgb", stem[:-len(tag)]
+    return "rgb", stem
+
+
+def pair_inputs(rgb: str | None, depth: str | None) -> list[tuple[str, Path | None, Path | None]]:
+    """``(output stem, rgb file or None, depth file or None)`` for a folder / glob input (rule: module doc)."""
+    same = bool(rgb) and bool(depth) and str(rgb) == str(depth)
+    by_role: dict[str, dict[str, Path]] = {"rgb": {}, "depth": {}}
+    for role, source in (("rgb", rgb), ("depth", depth)):
+        if not source:
             continue
-        records.append({
-            "cx": float((cx - matrix[0, 2]) / scale),
-            "cy": float((cy - matrix[1, 2]) / scale),
-            "angle_deg": math.degrees(angle),
-            "length_px": length / scale,
-            "jaw_px": jaw / scale,
-            "score": score,
-        })
-    return records
+        if not is_many(str(source)):
+            raise InputError(f"{source}: give both rgb and depth as folders or globs, or both as files")
+        for path in list_files(str(source)):
+            found, key = split_role(path)
+            if found is None or (role == "rgb" and found != "rgb") or (same and found != role):
+                continue
+            if key in by_role[role]:
+                raise InputError(f"{path}: pairs like {by_role[role][key]} (key {key!r}); "
+                                 f"select one {role} file per image with a glob")
+            by_role[role][key] = path
+    rgbs, depths = by_role["rgb"], by_role["depth"]
+    if rgb and not rgbs:
+        raise InputError(f"{rgb}: no RGB image (.png/.jpg) found")
+    if depth and not depths:
+        raise InputError(f"{depth}: no depth image (.tiff/.npy or *_depth.png) found")
+    if rgb and depth:
+        unpaired = sorted(set(rgbs) - set(depths))
+        if unpaired:
+            raise InputError(f"{rgbs[unpaired[0]]}: no depth file pairs with it (key {unpaired[0]!r}; "
+                             f"{len(unpaired)} RGB files unpaired); see the pairing rule in `effgrasp-predict`'s doc")
+        keys = sorted(rgbs)
+        return [(rgbs[key].stem, rgbs[key], depths[key]) for key in keys]
+    if rgb:
+        return [(path.stem, path, None) for _, path in sorted(rgbs.items())]
+    return [(path.stem, None, path) for _, path in sorted(depths.items())]
 
 
-def out_files(out: Path, stem: str) -> list[Path]:
-    """The files `predict` writes into ``out`` for an input named ``stem``."""
-    return [out / f"{stem}_grasps.png", out / f"{stem}_maps.png", out / f"{stem}_grasps.json"]
+# ----------------------------------------------------------------------------------------------- outputs
 
 
-def check_out_files(out: Path, stem: str, overwrite: bool) -> None:
+def out_files(out: Path, stem: str, images: bool = True) -> list[Path]:
+    """The files `predict` writes into ``out`` for an input named ``stem`` (the PNGs when ``images``)."""
+    pngs = [out / f"{stem}_grasps.png", out / f"{stem}_maps.png"] if images else []
+    return [*pngs, out / f"{stem}_grasps.json"]
+
+
+def check_out_files(out: Path, stem: str, overwrite: bool, images: bool = True) -> None:
     """Refuse (before any work) to replace earlier results in ``out`` unless ``overwrite`` is set."""
-    existing = [path for path in out_files(out, stem) if path.exists()]
+    existing = [path for path in out_files(out, stem, images) if path.exists()]
     if existing and not overwrite:
         raise InputError(f"{existing[0]}: already exists; choose another out=DIR or pass overwrite=true")
 
 
-def predict(cfg: DictConfig) -> list[dict]:
-    """Run ``cfg.ckpt_path`` on ``cfg.rgb`` / ``cfg.depth``; print and return the grasp list."""
+def write_outputs(out: Path, stem: str, detection: Detection, rgb: np.ndarray | None, depth: np.ndarray | None,
+                  records: list[dict], max_width_px: float, images: bool) -> Path:
+    """Write ``<stem>_grasps.json`` (and, with ``images``, the two PNGs); returns the JSON path."""
+    out.mkdir(parents=True, exist_ok=True)
+    if images:
+        if rgb is not None:
+            shown = rgb
+        else:
+            filled = np.nan_to_num(depth, nan=float(np.nanmedian(depth)))
+            shown = cv2.applyColorMap(cv2.normalize(filled, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8),
+                                      cv2.COLORMAP_VIRIDIS)[..., ::-1]
+        cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))
+        save_maps(out / f"{stem}_maps.png", detection.maps, max_width_px)
+    path = out / f"{stem}_grasps.json"
+    path.write_text(json.dumps(records, indent=2) + "\n")
+    return path
+
+
+# ----------------------------------------------------------------------------------------------- config
+
+
+def camera_intrinsics(cfg: DictConfig) -> Intrinsics | None:
+    """The intrinsics of ``cfg.intrinsics`` (fx, fy, cx, cy / K / [fx, fy, cx, cy]) or ``cfg.camera`` (a file)."""
+    value, camera = cfg.get("intrinsics"), cfg.get("camera")
+    if value is not None and camera:
+        raise InputError("give intrinsics= or camera=FILE, not both")
+    if camera:
+        return load_camera_file(camera)[0]
+    if value is None:
+        return None
+    if isinstance(value, (DictConfig, ListConfig)):
+        value = OmegaConf.to_container(value, resolve=True)
+    return parse_intrinsics(value, "intrinsics")
+
+
+def check_detector_config(cfg: DictConfig) -> None:
+    """Validate the keys `effgrasp-predict` adds to the detector: rescale, batch_size, depth_window."""
+    _check(cfg, "", "rescale", lambda v: v in (*RESCALE_MODES, False), "auto or off")
+    _check(cfg, "", "batch_size", _int_at_least(1), "integer >= 1")
+    _check(cfg, "", "depth_window", _int_at_least(0), "integer >= 0")
+
+
+def build_detector(cfg: DictConfig) -> GraspDetector:
+    """The `GraspDetector` of ``cfg.ckpt_path`` with the config's precision, rescale, crop and threshold."""
+    rescale = cfg.get("rescale", "auto")
+    return GraspDetector.from_checkpoint(
+        cfg.ckpt_path, device=str(cfg.get("device", "cpu")), precision=cfg.get("precision"),
+        rescale="off" if rescale is False else str(rescale), crop_size=cfg.get("crop_size"),
+        threshold=cfg.get("threshold"), depth_window=int(cfg.get("depth_window", 3)))
+
+
+# ----------------------------------------------------------------------------------------------- entry
+
+
+def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
+    """Run ``cfg.ckpt_path`` on ``cfg.rgb`` / ``cfg.depth``.
+
+    One image: print and return the grasp list. Folders / globs: return the summary (`predict_many`).
+    """
     check_predict_config(cfg)
+    check_detector_config(cfg)
+    if is_many(cfg.get("rgb")) or is_many(cfg.get("depth")):
+        return predict_many(cfg)
     out = Path(cfg.out)
     stem = Path(cfg.rgb or cfg.depth or "image").stem
     check_out_files(out, stem, bool(cfg.get("overwrite", False)))
-    net, info = load_checkpoint(cfg.ckpt_path)
-    data = info.get("data", {})
-    modality, size = data.get("modality", "rgbd"), int(data.get("output_size", 300))
+    intrinsics = camera_intrinsics(cfg)
+    detector = build_detector(cfg)
     max_pixels = int(cfg.get("max_pixels", 50_000_000))
     rgb = depth = None
-    if "rgb" in modality:
-        if not cfg.get("rgb"):
-            raise InputError(f"this checkpoint takes modality {modality!r}: pass rgb=FILE")
+    if detector.needs_rgb and not cfg.get("rgb"):
+        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass rgb=FILE")
+    if detector.needs_depth and not cfg.get("depth"):
+        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass depth=FILE")
+    if intrinsics is not None and not cfg.get("depth"):
+        raise InputError("intrinsics without depth: metric grasps need depth=FILE (or drop intrinsics/camera)")
+    if cfg.get("rgb"):
         rgb = read_rgb_input(Path(cfg.rgb), max_pixels)
-    if "d" in modality:
-        if not cfg.get("depth"):
-            raise InputError(f"this checkpoint takes modality {modality!r}: pass depth=FILE")
+    if cfg.get("depth"):
         depth = read_depth_input(Path(cfg.depth), float(cfg.get("depth_scale", 1.0)), max_pixels)
     if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
         raise InputError(f"{cfg.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but {cfg.rgb} is "
                          f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
-
-    transform = SampleTransform(output_size=size, crop_size=cfg.get("crop_size"), augment=False)
-    warped = transform(rgb, depth, None, np.zeros((0, 4, 2), np.float32), index=0)
-    image = torch.from_numpy(network_input(warped.rgb, warped.depth, modality))[None]
-    with torch.no_grad():
-        maps = run_net(prepare_net(net), image, cfg.get("precision"))
-    module_cfg = info.get("module", {})
-    max_width_px = float(module_cfg.get("max_width_px", 150.0))
-    settings = decode_settings(module_cfg)
-    if cfg.get("threshold") is not None:
-        settings["threshold"] = float(cfg.threshold)
-    grasps = decode(maps, k=int(cfg.get("k", 5)), **settings)[0]
-    records = grasp_records(grasps, warped.matrix)
-
-    out.mkdir(parents=True, exist_ok=True)
-    shown = rgb if rgb is not None else cv2.applyColorMap(
-        cv2.normalize(depth, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
-    cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))
-    save_maps(out / f"{stem}_maps.png", maps, max_width_px)
-    (out / f"{stem}_grasps.json").write_text(json.dumps(records, indent=2) + "\n")
+    detection = detector.infer_batch([rgb], [depth], k=int(cfg.get("k", 5)), intrinsics=intrinsics,
+                                     names=[str(cfg.depth or cfg.rgb)], depth_in_metres=True)[0]
+    records = [grasp.to_record() for grasp in detection.grasps]
+    images = cfg.get("save_images")
+    write_outputs(out, stem, detection, rgb, depth, records, detector.max_width_px, images is None or bool(images))
     print(json.dumps(records, indent=2))
     return records
+
+
+def predict_many(cfg: DictConfig) -> dict[str, Any]:
+    """Folder / glob mode (see the module doc): batches, a progress bar, one JSON per image and a summary.
+
+    Returns the summary written to ``out/predict_summary.json``: ``images``, ``seconds``, ``images_per_s``
+    (reading, the network, decoding and writing included), ``checkpoint``, ``rescale``, ``intrinsics`` and
+    ``files`` (one entry per image: ``rgb``, ``depth``, ``json``, ``n_grasps``, ``best``).
+    """
+    from tqdm import tqdm
+
+    out = Path(cfg.out)
+    overwrite = bool(cfg.get("overwrite", False))
+    images = bool(cfg.get("save_images")) if cfg.get("save_images") is not None else False
+    pairs = pair_inputs(cfg.get("rgb"), cfg.get("depth"))
+    stems = [stem for stem, _, _ in pairs]
+    repeated = sorted({stem for stem in stems if stems.count(stem) > 1})
+    if repeated:
+        raise InputError(f"{repeated[0]}: several input images share this name; their outputs would collide")
+    if (out / SUMMARY_NAME).exists() and not overwrite:
+        raise InputError(f"{out / SUMMARY_NAME}: already exists; choose another out=DIR or pass overwrite=true")
+    for stem in stems:
+        check_out_files(out, stem, overwrite, images)
+    intrinsics = camera_intrinsics(cfg)
+    detector = build_detector(cfg)
+    if intrinsics is not None and not cfg.get("depth"):
+        raise InputError("intrinsics without depth: metric grasps need depth=DIR|GLOB (or drop intrinsics/camera)")
+    max_pixels = int(cfg.get("max_pixels", 50_000_000))
+    depth_scale = float(cfg.get("depth_scale", 1.0))
+    batch_size = int(cfg.get("batch_size", 8))
+    k = int(cfg.get("k", 5))
+    entries = []
+    started = time.perf_counter()
+    progress = tqdm(total=len(pairs), unit="img", desc="predict", disable=not cfg.get("progress", True))
+    for first in range(0, len(pairs), batch_size):
+        chunk = pairs[first:first + batch_size]
+        rgbs = [read_rgb_input(path, max_pixels) if path is not None else None for _, path, _ in chunk]
+        depths = [read_depth_input(path, depth_scale, max_pixels) if path is not None else None
+                  for _, _, path in chunk]
+        for (_, rgb_path, depth_path), rgb, depth in zip(chunk, rgbs, depths, strict=True):
+            if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
+                raise InputError(f"{depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but {rgb_path} is "
+                                 f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
+        names = [str(d or r) for _, r, d in chunk]
+        detections = detector.infer_batch(rgbs, depths, k=k, intrinsics=intrinsics, names=names,
+                                          depth_in_metres=True)
+        for (stem, rgb_path, depth_path), rgb, depth, detection in zip(chunk, rgbs, depths, detections, strict=True):
+            records = [grasp.to_record() for grasp in detection.grasps]
+            path = write_outputs(out, stem, detection, rgb, depth, records, detector.max_width_px, images)
+            entries.append({"rgb": str(rgb_path) if rgb_path else None, "depth": str(depth_path) if depth_path else None,
+                            "json": str(path), "n_grasps": len(records), "best": records[0] if records else None})
+        progress.update(len(chunk))
+    progress.close()
+    seconds = time.perf_counter() - started
+    summary = {"checkpoint": str(cfg.ckpt_path), "images": len(entries), "seconds": round(seconds, 3),
+               "images_per_s": round(len(entries) / seconds, 3) if seconds > 0 else None,
+               "batch_size": batch_size, "rescale": detector.rescale,
+               "intrinsics": None if intrinsics is None else asdict(intrinsics),
+               "files": entries}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"effgrasp-predict: {len(entries)} images in {seconds:.2f} s ({summary['images_per_s']} images/s); "
+          f"grasps in {out}, summary {out / SUMMARY_NAME}")
+    return summary
 
 
 @hydra.main(config_path=CONF_DIR, config_name="predict", version_base="1.3")

@@ -41,6 +41,13 @@ class Camera:
         fov_deg: vertical (= horizontal, square pixels) field of view in degrees.
         eye: camera position (x, y, z) in metres; it looks at (x, y, 0) with image up = world +y.
         near, far: clipping planes in metres (used to linearise the z-buffer).
+        look_at: where the optical axis points (metres, world); ``None`` = straight down at (x, y, 0).  Any
+            other point tilts the camera off vertical (image up stays as near world +y as the tilt allows).
+        principal_offset: (du, dv) pixels the principal point moves from the image centre (a decentred
+            lens); (0, 0) = the centre.
+
+    The defaults of ``look_at`` and ``principal_offset`` are the plain top-down camera (:attr:`top_down`);
+    :meth:`to_dict` writes them only when they differ from it, so that top-down scenes keep their bytes.
     """
 
     width: int = 300
@@ -49,6 +56,8 @@ class Camera:
     eye: tuple[float, float, float] = (0.0, 0.0, 0.6)
     near: float = 0.1
     far: float = 2.0
+    look_at: tuple[float, float, float] | None = None
+    principal_offset: tuple[float, float] = (0.0, 0.0)
 
     @property
     def fx(self) -> float:
@@ -61,15 +70,48 @@ class Camera:
 
     @property
     def cx(self) -> float:
-        return (self.width - 1) / 2.0
+        return (self.width - 1) / 2.0 + self.principal_offset[0]
 
     @property
     def cy(self) -> float:
-        return (self.height - 1) / 2.0
+        return (self.height - 1) / 2.0 + self.principal_offset[1]
+
+    @property
+    def top_down(self) -> bool:
+        """True for the plain camera: straight down, principal point at the image centre."""
+        return self.look_at is None and tuple(self.principal_offset) == (0.0, 0.0)
 
     @property
     def target(self) -> tuple[float, float, float]:
+        if self.look_at is not None:
+            return tuple(float(v) for v in self.look_at)
         return (self.eye[0], self.eye[1], 0.0)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3)`` world → camera rotation (OpenCV camera frame: rows are the camera's x right, y down and
+        z forward axes in world coordinates); the same frame as pybullet's view matrix (gluLookAt)."""
+        forward = np.subtract(self.target, self.eye).astype(np.float64)
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, self.up)
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        return np.stack([right, down, forward])
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """World points ``(N, 3)`` metres → ``(N, 3)`` rows ``(u, v, z)``: pixel coordinates (this project's
+        pixel-centre convention) and z-distance from the camera in metres."""
+        local = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(self.eye)) @ self.rotation.T
+        z = local[:, 2]
+        return np.stack([self.cx + self.fx * local[:, 0] / z, self.cy + self.fy * local[:, 1] / z, z], axis=1)
+
+    def back_project(self, u: np.ndarray, v: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Pixels ``(u, v)`` seen at z-distance ``depth`` (metres; arrays of one shape S) → world points
+        ``S + (3,)`` metres."""
+        local = np.stack([(np.asarray(u, dtype=np.float64) - self.cx) * depth / self.fx,
+                          (np.asarray(v, dtype=np.float64) - self.cy) * depth / self.fy,
+                          np.asarray(depth, dtype=np.float64)], axis=-1)
+        return local @ self.rotation + np.asarray(self.eye)
 
     @property
     def up(self) -> tuple[float, float, float]:
@@ -81,12 +123,23 @@ class Camera:
 
     def projection_matrix(self) -> list[float]:
         """pybullet's 16-float column-major OpenGL projection matrix (square pixels)."""
-        return list(pybullet.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, self.near, self.far))
+        matrix = list(pybullet.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, self.near, self.far))
+        # a principal point moved by (du, dv) pixels: NDC x shifts by 2 du / W, NDC y (up) by -2 dv / H; the
+        # third column multiplies z_eye (< 0 in front of the camera), hence the signs
+        du, dv = self.principal_offset
+        matrix[8] -= 2.0 * du / self.width
+        matrix[9] += 2.0 * dv / self.height
+        return matrix
 
     def to_dict(self) -> dict[str, Any]:
         """Everything needed to replay the camera: fields, intrinsics and both matrices."""
         record = asdict(self)
         record["eye"] = list(self.eye)
+        for key in ("look_at", "principal_offset"):
+            if getattr(self, key) == getattr(Camera, key):
+                del record[key]
+            else:
+                record[key] = list(getattr(self, key))
         record.update(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, target=list(self.target), up=list(self.up),
                       view_matrix=self.view_matrix(), projection_matrix=self.projection_matrix())
         return record
@@ -94,12 +147,55 @@ class Camera:
     @classmethod
     def from_dict(cls, record: dict[str, Any]) -> Camera:
         return cls(width=int(record["width"]), height=int(record["height"]), fov_deg=float(record["fov_deg"]),
-                   eye=tuple(float(v) for v in record["eye"]), near=float(record["near"]), far=float(record["far"]))
+                   eye=tuple(float(v) for v in record["eye"]), near=float(record["near"]), far=float(record["far"]),
+                   look_at=None if record.get("look_at") is None else tuple(float(v) for v in record["look_at"]),
+                   principal_offset=tuple(float(v) for v in record.get("principal_offset", (0.0, 0.0))))
 
     @property
     def plane_px_per_m(self) -> float:
-        """Image pixels per metre on the ground plane (z = 0)."""
+        """Image pixels per metre on the ground plane (z = 0) of the top-down camera."""
         return self.fx / self.eye[2]
+
+
+@dataclass(frozen=True)
+class Table:
+    """The support plane: height of its centre (world z, metres) and a tilt of ``tilt_deg`` about the
+    horizontal axis at ``azimuth_deg`` from world +x.  The default is the ground plane z = 0."""
+
+    height: float = 0.0
+    tilt_deg: float = 0.0
+    azimuth_deg: float = 0.0
+
+    @property
+    def flat(self) -> bool:
+        return self.height == 0.0 and self.tilt_deg == 0.0
+
+    @property
+    def origin(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.height])
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``(3, 3)`` table → world rotation: columns are the table's x, y (in the plane) and normal."""
+        return np.asarray(pybullet.getMatrixFromQuaternion(self.quaternion), dtype=np.float64).reshape(3, 3)
+
+    @property
+    def quaternion(self) -> list[float]:
+        azimuth = math.radians(self.azimuth_deg)
+        axis = (math.cos(azimuth), math.sin(azimuth), 0.0)
+        return list(pybullet.getQuaternionFromAxisAngle(axis, math.radians(self.tilt_deg)))
+
+    def height_at(self, x: float, y: float) -> float:
+        """World z of the table surface at world (x, y)."""
+        normal = self.rotation[:, 2]
+        return float(self.height - (normal[0] * x + normal[1] * y) / normal[2])
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, record: dict[str, Any] | None) -> Table:
+        return cls(**(record or {}))
 
 
 @dataclass(frozen=True)
@@ -172,12 +268,16 @@ def connect(renderer: str = "tiny") -> tuple[int, str]:
     return client, used
 
 
-def reset_world(client: int) -> int:
-    """Empty the world, set gravity and the time step, load the ground plane; returns the plane's body id."""
+def reset_world(client: int, table: Table | None = None) -> int:
+    """Empty the world, set gravity and the time step, load the ground plane (at the ``table`` pose, default
+    z = 0 and flat); returns the plane's body id."""
     pybullet.resetSimulation(physicsClientId=client)
     pybullet.setGravity(0.0, 0.0, GRAVITY, physicsClientId=client)
     pybullet.setTimeStep(TIMESTEP_S, physicsClientId=client)
-    plane = pybullet.loadURDF("plane.urdf", physicsClientId=client)
+    if table is None or table.flat:
+        plane = pybullet.loadURDF("plane.urdf", physicsClientId=client)
+    else:
+        plane = pybullet.loadURDF("plane.urdf", list(table.origin), table.quaternion, physicsClientId=client)
     pybullet.changeDynamics(plane, -1, lateralFriction=1.0, physicsClientId=client)
     return plane
 
@@ -214,8 +314,9 @@ def add_object(client: int, record: dict[str, Any]) -> int:
 
 
 def build_scene(client: int, scene: dict[str, Any]) -> list[int]:
-    """Reset the world and place the scene's objects at their saved (settled) poses; returns their body ids."""
-    reset_world(client)
+    """Reset the world (with the scene's ``table``, if any) and place the scene's objects at their saved
+    (settled) poses; returns their body ids."""
+    reset_world(client, Table.from_dict(scene.get("table")))
     bodies = []
     for record in scene["objects"]:
         body = add_object(client, record)
@@ -225,8 +326,11 @@ def build_scene(client: int, scene: dict[str, Any]) -> list[int]:
     return bodies
 
 
-def render(client: int, camera: Camera, renderer: str = "tiny") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Render the camera view.
+def render(client: int, camera: Camera, renderer: str = "tiny",
+           light: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Render the camera view; ``light`` (optional) holds ``getCameraImage``'s lighting arguments
+    (``lightDirection``, ``lightColor``, ``lightDistance``, ``lightAmbientCoeff``, ``lightDiffuseCoeff``,
+    ``lightSpecularCoeff``, ``shadow``).
 
     Returns:
         ``rgb (H, W, 3) uint8``, ``depth (H, W) float32`` metres (z-distance from the camera, linearised from
@@ -236,7 +340,7 @@ def render(client: int, camera: Camera, renderer: str = "tiny") -> tuple[np.ndar
     engine = pybullet.ER_BULLET_HARDWARE_OPENGL if renderer == "egl" else pybullet.ER_TINY_RENDERER
     _, _, rgba, zbuf, seg = pybullet.getCameraImage(camera.width, camera.height, camera.view_matrix(),
                                                    camera.projection_matrix(), renderer=engine,
-                                                   physicsClientId=client)
+                                                   physicsClientId=client, **(light or {}))
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(camera.height, camera.width, 4)[..., :3].copy()
     zbuf = np.asarray(zbuf, dtype=np.float64).reshape(camera.height, camera.width)
     near, far = camera.near, camera.far
@@ -247,6 +351,8 @@ def render(client: int, camera: Camera, renderer: str = "tiny") -> tuple[np.ndar
 
 def pixel_to_world(camera: Camera, u: float, v: float, depth: float) -> tuple[float, float, float]:
     """World point (metres) seen at image pixel (u, v) at z-distance ``depth`` from the camera."""
+    if not camera.top_down:
+        return tuple(float(c) for c in camera.back_project(np.asarray(u), np.asarray(v), np.asarray(depth)))
     ex, ey, ez = camera.eye
     return (ex + (u - camera.cx) * depth / camera.fx, ey - (v - camera.cy) * depth / camera.fy, ez - depth)
 

@@ -22,10 +22,11 @@ from typing import Literal
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from effgrasp.geometry import wrap_angle
 
-MAP_KEYS = ("q", "cos", "sin", "width")
+MAP_KEYS = ("q", "cos", "sin", "width")  # the four maps, in this order everywhere (targets, net, loss, viz)
 _INSIDE_TOL_PX = 1e-4  # pixels on the rectangle border (within rounding) count as inside
 _Q_SCALE = float(2**24)  # q is stored on a 2^-24 grid (float32 resolution near 1)
 
@@ -274,232 +275,88 @@ class RectangleEncoder:
         return f"RectangleEncoder(max_width_px={self.max_width_px})"
 
 
-@functools.lru_cache(maxsize=32)
-def _blur_matrix(n: int, sigma: float) -> torch.Tensor:
-    """``(n, n)`` matrix ``M`` with ``M @ x`` = 1-D Gaussian blur of ``x`` (length n) with reflect padding.
-
-    The kernel is truncated at 4 sigma (scipy / skimage default) and normalised; reflect padding
-    mirrors without repeating the edge sample (numpy / torch ``"reflect"``).
-    """
-    radius = min(int(4.0 * sigma + 0.5), n - 1)
-    t = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    kernel = torch.exp(-(t**2) / (2 * sigma**2))
-    kernel = kernel / kernel.sum()
-    rows = torch.arange(n)[:, None].expand(n, t.numel())
-    cols = rows + t.long()[None, :]
-    cols = cols.abs()  # reflect at 0
-    cols = torch.where(cols > n - 1, 2 * (n - 1) - cols, cols)  # reflect at n - 1
-    mat = torch.zeros(n, n, dtype=torch.float64)
-    mat.index_put_((rows.reshape(-1), cols.reshape(-1)), kernel.expand(n, -1).reshape(-1), accumulate=True)
-    return mat.to(torch.float32)
-
-
-def _separable(x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
-    """``rows @ x @ cols^T`` for ``x (B, H, W)``, ``rows (H, H)``, ``cols (W, W)``, as two plain GEMMs.
-
-    Returns a ``(B, H, W)`` tensor (a transposed view; use ``reshape``, not ``view``).
-    """
-    b, h, w = x.shape
-    y = torch.matmul(x.reshape(b * h, w), cols.to(x.device).T)  # (B H, W)
-    y = y.view(b, h, w).transpose(1, 2).reshape(b * w, h)
-    return torch.matmul(y, rows.to(x.device).T).view(b, w, h).transpose(1, 2)
+_BLUR_BLOCK = 32  # outputs per block of the banded blur products
+_TIE_BIAS = 2.0**-10  # weight of the wide blur that ranks the pixels of a plateau (see ``decode``)
 
 
 @functools.lru_cache(maxsize=64)
-def _gaussian_taps(n: int, sigma: float) -> tuple[int, torch.Tensor]:
-    """``(radius, kernel (2 radius + 1,) float32)``: the 1-D kernel of ``_blur_matrix(n, sigma)`` (truncated at
-    4 sigma and at ``n - 1``, normalised)."""
-    radius = min(int(4.0 * sigma + 0.5), n - 1)
-    t = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    kernel = torch.exp(-(t**2) / (2 * sigma**2))
-    return radius, (kernel / kernel.sum()).to(torch.float32)
-
-
-@functools.lru_cache(maxsize=64)
-def _reflect_index(n: int, radius: int, device: torch.device) -> torch.Tensor:
-    """``(n + 2 radius,)`` source index of each sample of a length-n signal reflect-padded by ``radius``
-    (``radius <= n - 1``; mirrors without repeating the edge sample, as numpy / torch ``"reflect"``)."""
-    i = torch.arange(-radius, n + radius).abs()
-    return torch.where(i > n - 1, 2 * (n - 1) - i, i).to(device)
-
-
-_BLUR_BLOCK = 32  # rows (columns) per block of the banded blur products
-
-
-def _blur_rows(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """``_blur_matrix(L, sigma) @ x[i]`` for every ``i`` of a contiguous ``(B, L, C)`` tensor (blur along L).
-
-    The blur matrix is banded, so it is applied block-wise: 32 output rows at a time take only the
-    ``32 + 2 radius`` input rows they depend on. Interior blocks all use the same sub-matrix (one
-    batched product over a strided view, no copy); the first and last blocks use their own rows of the
-    matrix, which hold the reflect padding. Returns a contiguous ``(B, L, C)`` tensor.
-    """
-    b, n, c = x.shape
-    mat = _blur_matrix(n, sigma).to(x.device)
-    radius = min(int(4.0 * sigma + 0.5), n - 1)
-    bk = max(_BLUR_BLOCK, radius)
-    m = (n - radius) // bk - 1  # interior blocks 1..m read rows [i bk - r, (i + 1) bk + r)
-    if m < 2:
-        return torch.matmul(mat, x)
-    e0 = (m + 1) * bk
-    out = torch.empty_like(x)
-    out[:, :bk] = torch.matmul(mat[:bk, : bk + radius], x[:, : bk + radius])
-    out[:, e0:] = torch.matmul(mat[e0:, e0 - radius :], x[:, e0 - radius :])
-    kern = mat[bk : 2 * bk, bk - radius : 2 * bk + radius].expand(m, bk, bk + 2 * radius)
-    for i in range(b):
-        xi = x[i]
-        view = xi.as_strided((m, bk + 2 * radius, c), (bk * c, c, 1), xi.storage_offset() + (bk - radius) * c)
-        torch.bmm(kern, view, out=out[i, bk:e0].view(m, bk, c))
-    return out
-
-
-def _blur_cols(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """``x[i] @ _blur_matrix(L, sigma)^T`` for a contiguous ``(B, R, L)`` tensor (blur along L), block-wise
-    as ``_blur_rows``. Returns a contiguous ``(B, R, L)`` tensor."""
-    b, r, n = x.shape
-    x2 = x.reshape(b * r, n)
-    mat = _blur_matrix(n, sigma).to(x.device)
-    radius = min(int(4.0 * sigma + 0.5), n - 1)
-    bk = max(_BLUR_BLOCK, radius)
-    m = (n - radius) // bk - 1
-    if m < 2:
-        return torch.matmul(x, mat.T)
-    e0 = (m + 1) * bk
-    out = torch.empty_like(x2)
-    out[:, :bk] = torch.matmul(x2[:, : bk + radius], mat[:bk, : bk + radius].T)
-    out[:, e0:] = torch.matmul(x2[:, e0 - radius :], mat[e0:, e0 - radius :].T)
-    kern = mat[bk : 2 * bk, bk - radius : 2 * bk + radius].T.expand(m, bk + 2 * radius, bk)
-    view = x2.as_strided((m, b * r, bk + 2 * radius), (bk, n, 1), x2.storage_offset() + bk - radius)
-    out[:, bk:e0].view(b * r, m, bk).copy_(torch.bmm(view, kern).permute(1, 0, 2))
-    return out.view(b, r, n)
-
-
-def _smooth(q: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Gaussian blur of ``q (B, H, W)`` (sigma pixels, truncated at 4 sigma, reflect padding): the numbers of
-    ``_separable(q, _blur_matrix(H, sigma), _blur_matrix(W, sigma))`` up to float rounding, at a fraction
-    of the cost (banded block products). Returns a contiguous ``(B, H, W)`` tensor."""
-    return _blur_cols(_blur_rows(q.contiguous(), sigma), sigma)
-
-
-def _running_max(x: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
-    """Exact running max over ``[i - radius, i + radius]`` along ``dim`` (values beyond the ends do not
-    count), by doubling; float or integer ``x``, same shape and memory layout."""
-    size = 2 * radius + 1
-    n = x.shape[dim]
-    low = -math.inf if x.is_floating_point() else torch.iinfo(x.dtype).min
-    shape = list(x.shape)
-    shape[dim] = n + 2 * radius
-    m = x.new_full(shape, low)
-    m.narrow(dim, radius, n).copy_(x)
-    span = 1
-    while 2 * span <= size:
-        length = m.shape[dim]
-        m = torch.maximum(m.narrow(dim, 0, length - span), m.narrow(dim, span, length - span))
-        span *= 2
-    # m[i] = max over [i, i + span); a window of `size` is covered by two such spans.
-    return torch.maximum(m.narrow(dim, 0, n), m.narrow(dim, size - span, n))
-
-
-def _max_filter(x: torch.Tensor, radius: int) -> torch.Tensor:
-    """Max over the ``(2 radius + 1)^2`` window of ``(B, H, W)`` maps (-inf beyond the border)."""
-    return _running_max(_running_max(x, radius, -1), radius, -2)
-
-
-def _ordered_int(x: torch.Tensor) -> torch.Tensor:
-    """int64 in ``[-2^31, 2^31)`` with the order of the float32 values ``x`` (-0.0 counts as +0.0)."""
-    bits = (x.to(torch.float32) + 0.0).view(torch.int32)
-    return torch.where(bits >= 0, bits, bits ^ 0x7FFFFFFF).to(torch.int64)
-
-
-def _lexicographic_peaks(
-    qs: torch.Tensor, radius: int, threshold: float, n_cand: int
+def _taps(
+    n: int, sigma: float, bias_sigma: float = 0.0, device: str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Peaks of ``qs (B, H, W)`` ranked by ``(qs, G)``, ``G`` a Gaussian blur of sigma ``radius``.
-
-    A pixel is a peak when its ``(qs, G)`` pair is the lexicographic maximum of its window (an int64 key
-    ``qs`` bits << 32 | ``G`` bits, so that ``G`` only breaks exact ties of ``qs``) and ``qs >= threshold``;
-    among exactly equal keys within ``radius`` only the lowest flat index is kept.
-
-    Returns ``(flat index (B, n_cand), alive (B, n_cand) bool)``, the peaks first, by descending key.
-    """
-    b, h, w = qs.shape
-    blurred = _smooth(qs, float(radius))
-    key = (_ordered_int(qs) << 32) | (_ordered_int(blurred) + (1 << 31))
-    lowest = torch.iinfo(torch.int64).min
-    peaks = (key == _max_filter(key, radius)) & (qs >= threshold)
-    flat_key = torch.where(peaks, key, torch.full_like(key, lowest)).reshape(b, -1)
-    cand_key, cand_idx = flat_key.topk(n_cand, dim=1)  # (B, n_cand), sorted descending
-    alive = cand_key > lowest
-    # Exact ties inside one window survive the max filter; keep the lowest flat index of each group.
-    cy, cx = cand_idx // w, cand_idx % w
-    near = ((cy[:, :, None] - cy[:, None, :]).abs() <= radius) & (
-        (cx[:, :, None] - cx[:, None, :]).abs() <= radius
-    )
-    tied = (cand_key[:, :, None] == cand_key[:, None, :]) & near & alive[:, None, :]
-    beaten = (tied & (cand_idx[:, None, :] < cand_idx[:, :, None])).any(dim=2)
-    alive = alive & ~beaten
-    order = torch.sort((~alive).to(torch.int8), dim=1, stable=True).indices
-    return torch.gather(cand_idx, 1, order), torch.gather(alive, 1, order)
+    """``(kernel (2 radius + 1,), M (n, n))`` float32: the 1-D kernel is the normalised Gaussian of ``sigma``
+    (a unit impulse for 0) plus ``_TIE_BIAS`` times that of ``bias_sigma`` (if > 0), each truncated at
+    4 sigma (scipy / skimage default), the kernel at ``n - 1``; ``M @ x`` convolves ``x (n,)`` with it,
+    reflect padding (mirrors without repeating the edge sample, as numpy / torch ``"reflect"``)."""
+    radius = min(max([int(4.0 * s + 0.5) for s in (sigma, bias_sigma) if s > 0], default=0), n - 1)
+    t = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    kernel = (t == 0).double() if sigma <= 0 else torch.zeros_like(t)
+    for s, weight in ((sigma, 1.0), (bias_sigma, _TIE_BIAS)):
+        if s > 0:
+            g = torch.exp(-(t**2) / (2 * s**2)) * (t.abs() <= int(4.0 * s + 0.5))
+            kernel += weight * g / g.sum()
+    cols = (torch.arange(n)[:, None] + t.long()).abs()
+    cols = torch.where(cols > n - 1, 2 * (n - 1) - cols, cols)
+    mat = torch.zeros(n, n, dtype=torch.float64).scatter_add_(1, cols, kernel.expand(n, -1).contiguous())
+    return kernel.float().to(device), mat.float().to(device)
 
 
-def _strict_window_max(
-    qs: torch.Tensor, row_max: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, radius: int
+def _blur(x: torch.Tensor, sigma: float, bias_sigma: float = 0.0) -> torch.Tensor:
+    """``x (B, H, W)`` convolved along H and W with ``_taps`` (reflect padding): the Gaussian blur of
+    ``sigma`` plus the tie-break bias; contiguous float32 ``(B, H, W)``. Banded products, block-wise: 32
+    outputs read only their ``32 + 2 r`` inputs; interior blocks share one sub-matrix (a batched product
+    over a strided view, no copy), the first and last blocks use their own rows (the reflect padding)."""
+    b, h, w = x.shape
+    x = x.to(torch.float32).contiguous()
+    for dim, n in ((1, h), (2, w)):
+        kernel, mat = _taps(n, sigma, bias_sigma, str(x.device))
+        r = (kernel.numel() - 1) // 2
+        bk = max(_BLUR_BLOCK, r)
+        m = (n - r) // bk - 1  # interior blocks 1..m read inputs [i bk - r, (i + 1) bk + r)
+        if m < 2:
+            x = torch.matmul(mat, x) if dim == 1 else torch.matmul(x, mat.T)
+            continue
+        e0, out = (m + 1) * bk, torch.empty_like(x)
+        kern = mat[bk : 2 * bk, bk - r : 2 * bk + r]
+        for o, a, e in ((0, 0, bk), (e0, e0 - r, n)):  # first and last blocks
+            part = mat[o:e, a : min(e + r, n)]
+            segment = x.narrow(dim, a, part.shape[1])
+            out.narrow(dim, o, e - o).copy_(part @ segment if dim == 1 else segment @ part.T)
+        if dim == 1:  # (B, H, W): rows
+            for i in range(b):
+                view = x[i].as_strided(
+                    (m, bk + 2 * r, w), (bk * w, w, 1), x[i].storage_offset() + (bk - r) * w
+                )
+                torch.bmm(kern.expand(m, bk, bk + 2 * r), view, out=out[i, bk:e0].view(m, bk, w))
+        else:  # (B H, W): columns
+            x2, o2 = x.view(b * h, w), out.view(b * h, w)
+            view = x2.as_strided((m, b * h, bk + 2 * r), (bk, w, 1), x2.storage_offset() + bk - r)
+            o2[:, bk:e0].view(b * h, m, bk).copy_(torch.bmm(view, kern.T.expand(m, -1, -1)).permute(1, 0, 2))
+        x = out
+    return x
+
+
+def _running_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Exact running max over ``[i - radius, i + radius]`` along the last dim (nothing beyond the ends), by
+    doubling spans (``log2(2 radius + 1)`` elementwise maxima); same shape as ``x``."""
+    size, n, span = 2 * radius + 1, x.shape[-1], 1
+    m = F.pad(x, (radius, radius), value=-math.inf)
+    while 2 * span <= size:
+        m = torch.maximum(m[..., :-span], m[..., span:])
+        span *= 2
+    return torch.maximum(m[..., :n], m[..., size - span : size - span + n])  # two spans cover a window
+
+
+def _blur_at(
+    m: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, sigma: float
 ) -> torch.Tensor:
-    """For candidate pixels ``(bi, yi, xi)`` (each ``(n,)``) that equal the max of their window, whether
-    no other pixel of the window holds the same value.
-
-    ``qs``: ``(B, H, W)`` (any strides); ``row_max``: its running max along W (``_running_max(qs, radius,
-    2)``). The window without its centre = the other rows' ``row_max`` plus the centre row's other pixels.
-    """
-    _, h, w = qs.shape
-    offsets = torch.cat([torch.arange(-radius, 0), torch.arange(1, radius + 1)]).to(qs.device)  # (2r,)
-    rows = yi[:, None] + offsets
-    cols = xi[:, None] + offsets
-    b2 = bi[:, None].expand_as(rows)
-    up_down = row_max[b2, rows.clamp(0, h - 1), xi[:, None].expand_as(rows)]
-    up_down = torch.where((rows >= 0) & (rows < h), up_down, -math.inf)
-    left_right = qs[b2, yi[:, None].expand_as(cols), cols.clamp(0, w - 1)]
-    left_right = torch.where((cols >= 0) & (cols < w), left_right, -math.inf)
-    others = torch.maximum(up_down.amax(dim=1), left_right.amax(dim=1))
-    return others < qs[bi, yi, xi]
-
-
-_DENSE_CHUNK_PX = 1 << 19  # pixels per chunk of the dense decoding steps (~2 MB of float32)
-_FEW_TIES = 64  # tied pixels (candidates and their partners) resolved one by one; more -> whole images
-
-
-def _break_few_ties(
-    qs: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, radius: int
-) -> torch.Tensor | None:
-    """The ``(q, G)`` ranking of ``_lexicographic_peaks`` for a few window maxima that tie with other pixels.
-
-    ``(bi, yi, xi)`` (each ``(n,)``) are pixels of ``qs (B, H, W)`` that equal the max of their window and
-    share it with at least one other pixel of the window (a "partner"). A pixel wins when its ``G``
-    (Gaussian blur of sigma ``radius``, evaluated at that pixel only) beats every partner's, equal ``G``
-    going to the lower flat index. Returns ``(n,)`` bool, or ``None`` when there are more than
-    ``_FEW_TIES`` tied pixels (a plateau), for which the whole-image ranking is cheaper.
-    """
-    _, h, w = qs.shape
-    if bi.numel() > _FEW_TIES:
-        return None
-    offsets = torch.arange(-radius, radius + 1, device=qs.device)
-    rows = yi[:, None, None] + offsets[None, :, None]
-    cols = xi[:, None, None] + offsets[None, None, :]
-    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-    window = qs[bi[:, None, None], rows.clamp(0, h - 1), cols.clamp(0, w - 1)]
-    partner = inside & (window == qs[bi, yi, xi][:, None, None])
-    partner[:, radius, radius] = False
-    t, dy, dx = partner.nonzero(as_tuple=True)
-    if bi.numel() + t.numel() > _FEW_TIES:
-        return None
-    py, px = yi[t] + dy - radius, xi[t] + dx - radius
-    g_self = _blur_at(qs, bi, yi, xi, float(radius))
-    g_partner = _blur_at(qs, bi[t], py, px, float(radius))
-    idx_self = yi * w + xi
-    loses = (g_partner > g_self[t]) | ((g_partner == g_self[t]) & (py * w + px < idx_self[t]))
-    beaten = torch.zeros(bi.numel(), dtype=torch.bool, device=qs.device)
-    beaten[t[loses]] = True
-    return ~beaten
+    """``_blur(m, sigma)`` of ``m (B, H, W)`` at the pixels ``(bi, yi, xi)`` only (index tensors of one shape,
+    returned too): ``K x K`` weighted sums of reflect-indexed samples (``K = 1``, the values, for sigma 0)."""
+    taps, idx = [_taps(n, sigma, 0.0, str(m.device))[0] for n in m.shape[1:]], []
+    for i, kern, n in zip((yi, xi), taps, m.shape[1:], strict=True):
+        j = (i[..., None] + torch.arange(kern.numel(), device=m.device) - kern.numel() // 2).abs()
+        idx.append(torch.where(j > n - 1, 2 * (n - 1) - j, j))
+    patch = m[bi[..., None, None], idx[0][..., :, None], idx[1][..., None, :]].to(torch.float32)
+    return torch.einsum("...ij,i,j->...", patch, *taps)
 
 
 @torch.no_grad()
@@ -512,22 +369,16 @@ def decode(
     max_width_px: float = 150.0,
     jaw_ratio: float = 0.5,
 ) -> torch.Tensor:
-    """Top-k grasps per image from predicted (or target) maps, batched over images.
+    """Top-k grasps per image from predicted (or target) maps, batched over images, with no host sync.
 
-    Steps: optional Gaussian smoothing (``smooth_sigma`` pixels, truncated at 4 sigma, reflect padding;
-    0 disables) of q, cos, sin and width — never of the angle; peaks = pixels that are the maximum of
-    their ``(2 min_distance + 1)^2`` neighbourhood (the max-pool NMS, a separable running max) with
-    ``q >= threshold``; the ``k`` highest peaks per image. The blur of q is two depthwise 1-D
-    convolutions; cos, sin and width are smoothed only at the chosen peaks (a 17 x 17 weighted sum
-    there for sigma 2: the same numbers as smoothing the whole map).
-
-    Plateaus (e.g. the flat central third of a rectangle target) give one peak near their middle: where
-    a window's maximum is held by several pixels, pixels are ranked by the pair ``(q, G)``
-    lexicographically, with ``G`` a Gaussian blur of q of sigma ``min_distance`` (strictly largest in the
-    middle of a flat region), so ``G`` only decides between exactly equal q; exact ties left after that
-    keep only the lowest-index pixel within ``min_distance``. ``G`` is computed only for the images
-    that have such a tie (a map without ties needs no tie-break), so it costs nothing on network output.
-    The reported score is the (smoothed) q itself.
+    Optional Gaussian smoothing of q, cos, sin and width (``smooth_sigma`` px, truncated at 4 sigma, reflect
+    padding; 0 disables), never of the angle. Peaks: pixels whose rank is the maximum of their
+    ``(2 min_distance + 1)^2`` window (max-pool NMS) with smoothed ``q >= threshold``; the ``k`` with the
+    highest smoothed q (the score) per image. Plateaus and exact ties, one rule: rank = smoothed q + 2^-10 x
+    a blur of q of sigma ``min_distance`` (in the same separable blur when smoothing): largest mid-plateau,
+    it moves a real peak by ~1e-3 px; exactly equal ranks within ``min_distance`` keep the lowest flat
+    index. Candidates: the ``4 k + 16`` best maxima of ``(min_distance + 1)^2`` cells (one max-pool; a
+    cell holds at most one peak) that equal their window maximum.
 
     Args:
         maps: dict with keys q, cos, sin, width, each ``(B, 1, H, W)``; width holds length / max_width_px.
@@ -540,103 +391,36 @@ def decode(
 
     Returns:
         ``(B, k, 6)`` float32 rows ``(cx, cy, angle, length, jaw, score)`` in pixels / radians, sorted by
-        score; rows beyond the peaks found are all zero (score 0).
+        score (equal scores by flat index); rows beyond the peaks found are all zero.
     """
-    q = maps["q"].to(torch.float32)
-    b, _, h, w = q.shape
-    dev = q.device
-    k = int(k)
+    q = maps["q"][:, 0].to(torch.float32)
+    (b, h, w), dev = q.shape, q.device
+    k, r, sigma = int(k), max(int(min_distance), 0), max(float(smooth_sigma), 0.0)
     out = torch.zeros(b, k, 6, dtype=torch.float32, device=dev)
     if k <= 0 or h * w == 0 or b == 0:
         return out
-    smooth = bool(smooth_sigma) and smooth_sigma > 0
-    radius = max(int(min_distance), 0)
-    # The dense part (blur, running max, peak test) runs on a few images at a time so that its
-    # intermediates stay in cache; it yields the window maxima of each chunk.
-    chunk = max(1, _DENSE_CHUNK_PX // (h * w))
-    qs_parts, found = [], []
-    for c0 in range(0, b, chunk):
-        qs_c = _smooth(q[c0 : c0 + chunk, 0], float(smooth_sigma)) if smooth else q[c0 : c0 + chunk, 0]
-        qs_parts.append(qs_c)
-        if radius > 0:
-            row_max = _running_max(qs_c, radius, 2)
-            bi, yi, xi = (qs_c == _running_max(row_max, radius, 1)).nonzero(as_tuple=True)
-            score = qs_c[bi, yi, xi]
-            keep = score >= threshold
-            bi, yi, xi, score = bi[keep], yi[keep], xi[keep], score[keep]
-            strict = _strict_window_max(qs_c, row_max, bi, yi, xi, radius)
-            found.append((bi + c0, yi, xi, score, strict))
-    qs = qs_parts[0] if len(qs_parts) == 1 else torch.cat(qs_parts)
-    top_b, top_idx = (
-        torch.zeros(0, dtype=torch.long, device=dev),
-        torch.zeros(0, dtype=torch.long, device=dev),
-    )
-    slot = torch.zeros(0, dtype=torch.long, device=dev)
-    if radius > 0:
-        bi, yi, xi, score, keep = (torch.cat(parts) for parts in zip(*found, strict=True))
-        tied_images = torch.zeros(b, dtype=torch.bool, device=dev)
-        if not bool(keep.all()):
-            tied = (~keep).nonzero()[:, 0]
-            won = _break_few_ties(qs, bi[tied], yi[tied], xi[tied], radius)
-            if won is None:  # plateaus: rank those images by (q, G) everywhere
-                tied_images[bi[tied]] = True
-            else:
-                keep[tied] = won
-        fast = keep & ~tied_images[bi]
-        bi, idx, score = bi[fast], (yi * w + xi)[fast], score[fast]
-        # per image: descending score, then ascending flat index
-        order = torch.sort(idx, stable=True).indices
-        order = order[torch.sort(score[order], descending=True, stable=True).indices]
-        order = order[torch.sort(bi[order], stable=True).indices]
-        bi, idx = bi[order], idx[order]
-        counts = torch.bincount(bi, minlength=b)
-        rank = torch.arange(bi.numel(), device=dev) - (torch.cumsum(counts, 0) - counts)[bi]
-        first_k = rank < k
-        top_b, top_idx, slot = bi[first_k], idx[first_k], rank[first_k]
-        if bool(tied_images.any()):
-            which = tied_images.nonzero()[:, 0]
-            cand_idx, alive = _lexicographic_peaks(
-                qs[which].contiguous(), radius, threshold, min(4 * k + 8, h * w)
-            )
-            kk = min(k, cand_idx.shape[1])
-            cand_idx, alive = cand_idx[:, :kk], alive[:, :kk]
-            pos = torch.arange(kk, device=dev).expand_as(cand_idx)
-            top_b = torch.cat([top_b, which[:, None].expand_as(cand_idx)[alive]])
-            top_idx = torch.cat([top_idx, cand_idx[alive]])
-            slot = torch.cat([slot, pos[alive]])
-    else:
-        flat = torch.where(qs >= threshold, qs, torch.full_like(qs, -math.inf)).reshape(b, -1)
-        cand_rank, cand_idx = flat.topk(min(k, h * w), dim=1)
-        alive = torch.isfinite(cand_rank)
-        pos = torch.arange(cand_idx.shape[1], device=dev).expand_as(cand_idx)
-        top_b = torch.arange(b, device=dev)[:, None].expand_as(cand_idx)[alive]
-        top_idx, slot = cand_idx[alive], pos[alive]
-    ty, tx = top_idx // w, top_idx % w
-    score = qs[top_b, ty, tx]
-    values = []
-    for key in ("cos", "sin", "width"):
-        m = maps[key][:, 0]
-        if smooth:
-            values.append(_blur_at(m, top_b, ty, tx, float(smooth_sigma)))
-        else:
-            values.append(m[top_b, ty, tx].to(torch.float32))
-    cos_at, sin_at, width_at = values
-    angle = wrap_angle(0.5 * torch.atan2(sin_at, cos_at))
-    length = width_at.clamp_min(0.0) * max_width_px
-    rows = torch.stack([tx.float(), ty.float(), angle, length, length * jaw_ratio, score], dim=-1)
-    out[top_b, slot] = rows
+    rank = _blur(q, sigma, float(r)) if sigma else q + _TIE_BIAS * _blur(q, float(r))
+    cells = F.max_pool2d(rank[:, None], r + 1, r + 1, ceil_mode=True, return_indices=True)
+    cell_rank, cell_idx = (t.reshape(b, -1) for t in cells)  # (B, cells)
+    rows = cell_idx[:, :, None] // w + torch.arange(-r, r + 1, device=dev)  # (B, cells, 2r + 1)
+    at_rows = (rows.clamp(0, h - 1) * w + (cell_idx % w)[:, :, None]).view(b, -1)
+    above = _running_max(rank, r).view(b, -1).gather(1, at_rows).view(rows.shape)
+    peak = cell_rank >= torch.where((rows >= 0) & (rows < h), above, -math.inf).amax(2)
+    cand_rank, pick = torch.where(peak, cell_rank, -math.inf).topk(min(4 * k + 16, peak.shape[1]), dim=1)
+    idx = cell_idx.gather(1, pick)  # (B, C) flat pixel index, by descending rank
+    y, x = idx // w, idx % w
+    near = ((y[:, :, None] - y[:, None, :]).abs() <= r) & ((x[:, :, None] - x[:, None, :]).abs() <= r)
+    tie = near & (cand_rank[:, :, None] == cand_rank[:, None, :]) & (idx[:, None, :] < idx[:, :, None])
+    bi = torch.arange(b, device=dev)[:, None].expand_as(idx)
+    score = _blur_at(q, bi, y, x, sigma)
+    alive = torch.isfinite(cand_rank) & ~tie.any(2) & (score >= threshold)
+    order = idx.argsort(dim=1, stable=True)  # by score descending, then flat index
+    by_score = torch.where(alive, score, -math.inf).gather(1, order)
+    order = order.gather(1, by_score.argsort(dim=1, descending=True, stable=True))
+    bi, y, x, score, alive = (t.gather(1, order[:, :k]) for t in (bi, y, x, score, alive))
+    cos, sin, width = (_blur_at(maps[key][:, 0], bi, y, x, sigma) for key in ("cos", "sin", "width"))
+    length = width.clamp_min(0.0) * max_width_px
+    angle = wrap_angle(0.5 * torch.atan2(sin, cos))
+    grasps = torch.stack([x.float(), y.float(), angle, length, length * jaw_ratio, score], -1)
+    out[:, : y.shape[1]] = torch.where(alive[..., None], grasps, 0.0)
     return out
-
-
-def _blur_at(
-    m: torch.Tensor, bi: torch.Tensor, yi: torch.Tensor, xi: torch.Tensor, sigma: float
-) -> torch.Tensor:
-    """The Gaussian blur of ``m (B, H, W)`` (as ``_smooth_whb``) at the pixels ``(bi, yi, xi)`` only, ``(n,)``:
-    a ``K x K`` weighted sum of reflect-indexed samples around each pixel."""
-    _, h, w = m.shape
-    rad_h, k_h = _gaussian_taps(h, sigma)
-    rad_w, k_w = _gaussian_taps(w, sigma)
-    rows = _reflect_index(h, rad_h, m.device)[yi[:, None] + torch.arange(2 * rad_h + 1, device=m.device)]
-    cols = _reflect_index(w, rad_w, m.device)[xi[:, None] + torch.arange(2 * rad_w + 1, device=m.device)]
-    patch = m[bi[:, None, None], rows[:, :, None], cols[:, None, :]].to(torch.float32)  # (n, Kh, Kw)
-    return torch.einsum("nij,i,j->n", patch, k_h.to(m.device), k_w.to(m.device))

@@ -16,6 +16,11 @@ saved perfect depth, and runs a two-finger parallel-jaw gripper made of boxes:
 3. the fingers close with force ``close_force`` each (position control toward 0, 0.4 m/s);
 4. the gripper lifts 10 cm at 0.5 m/s (10 solver iterations a 1/240 s step).  Success: some object rose by more than 5 cm and touches both fingers.
 
+Randomised scenes (``scene.json`` with ``table`` and a tilted or decentred camera): the centre is back-projected
+with the full camera pose and ``min_height`` counts from the table surface under it; the gripper still
+descends along world z with the image angle as yaw, and the opening still uses ``d / fx``, which is right
+to within the tilt (≤ 5° camera + 2° table by default: under 1 % in length, a few degrees in yaw).
+
 One pybullet client per process is reused: the scene is rebuilt only when a different scene is asked for,
 and between trials the objects are put back at their saved poses.  The gripper is rebuilt only when the
 jaw width (rounded to 1 mm) changes.
@@ -34,6 +39,7 @@ import pybullet
 from effgrasp.pybullet_scene import (
     Camera,
     Gripper,
+    Table,
     build_scene,
     connect,
     load_scene,
@@ -99,6 +105,7 @@ def _prepare(scene: str | Path | dict[str, Any]) -> dict[str, Any]:
         bodies = build_scene(client, record)
         pybullet.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
         _state.update(key=key, bodies=bodies, grippers={}, camera=Camera.from_dict(record["camera"]),
+                      table=Table.from_dict(record.get("table")),
                       gripper=Gripper.from_dict(record["gripper"]), depth=scene_depth(record),
                       poses=[(o["position"], o["orientation"]) for o in record["objects"]])
     return _state
@@ -128,7 +135,8 @@ def _run_trial(state: dict[str, Any], grasp: Sequence[float]) -> bool:
     opening = min(length * d / camera.fx, gripper.max_opening)
     jaw = float(grasp[4]) * d / camera.fx if len(grasp) > 4 else DEFAULT_JAW_M
     jaw = min(max(jaw, 0.004), 0.06)
-    tip_z = max(surface - gripper.finger_depth, gripper.min_height)
+    floor = state["table"].height_at(x, y)
+    tip_z = max(surface - gripper.finger_depth, floor + gripper.min_height)
     start_z = max(camera.eye[2] - float(depth.min()) + 0.01, tip_z + 0.01)
 
     for body, (position, orientation) in zip(state["bodies"], state["poses"], strict=True):

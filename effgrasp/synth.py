@@ -7,8 +7,11 @@
     DIR/<id>/0_<id>_perfect_depth.tiff  (res, res) float32 metres, z-distance from the camera, zlib-compressed
     DIR/<id>/0_<id>_mask.png            (res, res) uint8, 255 on the objects, 0 elsewhere
     DIR/<id>/0_<id>_grasps.txt          one positive grasp a line, ``x;y;theta;w;h`` (Jacquard's format)
+    DIR/<id>/0_<id>_stereo_depth.tiff   (randomize only) (res, res) float32 metres, the simulated sensor's
+                                        depth: noise, quantisation, holes (0) at discontinuities and at random
     DIR/<id>/scene.json                 objects (URDF path relative to ``pybullet_data.getDataPath()`` or box
                                         size, scale, settled pose), camera, gripper and physics: enough to replay
+                                        (randomize: also ``table`` and every drawn value under ``randomization``)
 
 Scene ids are ``f"{prefix}{seed:04d}_{index:05d}"`` with prefix ``train``/``test`` (or the primitive's name).
 
@@ -17,6 +20,13 @@ a plane and simulated until at rest; a top-down camera (:class:`effgrasp.pybulle
 world +y) renders RGB, depth (from the z-buffer) and the segmentation mask.  Object families: object id
 ``k`` (``random_urdfs/kkk``) belongs to ``test`` when ``k % 5 == 0`` and to ``train`` otherwise; an object
 that fails to load, falls out of view or yields no grasp is skipped (the scene is redrawn).
+
+Domain randomisation (``randomize=True``, :mod:`effgrasp.randomize`): each attempt draws the camera (scale,
+FOV, tilt ≤ 5°, principal point), the table (height, tilt ≤ 2°), 1-2 objects (up to 3 distractor plates) kept apart plus flat distractor
+plates, table colour / texture, lighting and the camera's colour response, and writes the sensor depth beside
+the perfect one.  Labels stay exact under tilt: the height map is built in the table's frame from 3-D
+back-projected pixels and the grasps are projected back through the camera (:func:`label_grid`,
+:func:`ortho_to_image`).  Off, the output is byte-identical to the fixed top-down generator.
 
 Labels (:func:`label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
 are checked analytically on the orthographic height map (:func:`orthographic_height_map`) for a parallel-jaw
@@ -37,6 +47,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -49,7 +60,19 @@ import pybullet_data
 import tifffile
 from omegaconf import DictConfig, OmegaConf
 
-from effgrasp.pybullet_scene import TIMESTEP_S, Camera, Gripper, add_object, connect, render, reset_world
+from effgrasp.config import CONF_DIR, run_entry_point
+from effgrasp.errors import ConfigError
+from effgrasp.pybullet_scene import (
+    TIMESTEP_S,
+    Camera,
+    Gripper,
+    Table,
+    add_object,
+    connect,
+    render,
+    reset_world,
+)
+from effgrasp.randomize import Randomization, draw, table_textures
 
 OBJECT_COUNT = 1000
 FAMILIES = ("train", "test")
@@ -150,24 +173,84 @@ def settle(client: int, bodies: Sequence[int], max_steps: int = 720, min_steps: 
 # ----------------------------------------------------------------------------------------------- labels
 
 
-def orthographic_height_map(depth: np.ndarray, camera: Camera) -> np.ndarray:
-    """Heights above the plane seen from straight above, on the image grid at ground-plane scale.
+# Randomised close-ups are labelled on a grid of at most this many cells per metre (1.25 mm cells, 8 across a
+# finger): the analytic check costs (opening × jaw) in cells², so a 1700 px/m view would cost 4.5x more for
+# no better label (the written grasps are projected to image pixels at full precision).
+LABEL_MAX_PX_PER_M = 800.0
+
+
+def label_grid(camera: Camera, table: Table | None = None) -> tuple[np.ndarray, np.ndarray, float, float, float,
+                                                                     tuple[int, int]]:
+    """The grid of the height map: a virtual orthographic top view of the table.
+
+    Returns:
+        ``(origin (3,), axes (3, 3), px_per_m, gcx, gcy, (rows, cols))``: grid cell (column j, row i) is the table point
+        ``origin + axes[:, 0] (j - gcx) / px_per_m - axes[:, 1] (i - gcy) / px_per_m`` (world metres), heights
+        are measured along ``axes[:, 2]`` (the table normal).  ``origin`` is where the optical axis meets the
+        table, ``px_per_m`` the camera's scale there (``fx`` / distance along the axis), ``(gcx, gcy)`` the
+        principal point, the grid the image size — except that a tilted or decentred camera whose scale exceeds
+        ``LABEL_MAX_PX_PER_M`` gets a coarser grid of that scale (all sizes shrunk by the same factor).  For
+        the top-down camera over the flat table: (eye x, eye y, 0), the world axes, ``camera.plane_px_per_m``,
+        the principal point and the image size, the grid :func:`orthographic_height_map` always used.
+    """
+    table = table or Table()
+    axes = table.rotation
+    forward = camera.rotation[2]
+    normal = axes[:, 2]
+    eye = np.asarray(camera.eye, dtype=np.float64)
+    distance = float(normal @ (table.origin - eye)) / float(normal @ forward)
+    scale = camera.fx / distance
+    shrink = 1.0 if _exact_top_down(camera, table) else min(1.0, LABEL_MAX_PX_PER_M / scale)
+    shape = (math.ceil(camera.height * shrink), math.ceil(camera.width * shrink))
+    return eye + distance * forward, axes, scale * shrink, camera.cx * shrink, camera.cy * shrink, shape
+
+
+def grid_to_world(points: np.ndarray, heights: np.ndarray, camera: Camera, table: Table | None) -> np.ndarray:
+    """Grid points ``(N, 2)`` (column, row) at ``heights (N,)`` metres above the table → world ``(N, 3)``."""
+    origin, axes, scale, gcx, gcy, _ = label_grid(camera, table)
+    local = np.stack([(points[:, 0] - gcx) / scale, -(points[:, 1] - gcy) / scale, heights], axis=1)
+    return origin + local @ axes.T
+
+
+def _exact_top_down(camera: Camera, table: Table | None) -> bool:
+    return camera.top_down and (table is None or table.flat)
+
+
+def orthographic_height_map(depth: np.ndarray, camera: Camera, table: Table | None = None) -> np.ndarray:
+    """Heights above the table seen from straight above it, on the image-sized grid of :func:`label_grid`.
 
     Args:
-        depth: ``(H, W)`` float32 z-distance from the camera (metres).
+        depth: ``(H, W)`` float32 z-distance from the camera (metres), perfect (no holes).
+        table: the support plane (default: the ground plane z = 0).
     Returns:
-        ``(H, W)`` float32 metres: cell (row i, column j) holds the height of the highest surface point whose
-        world (X, Y) is that of ground pixel (j, i) (ground-plane scale ``camera.plane_px_per_m`` px/m).
-        Cells that no image pixel reaches (hidden behind an object) take the lowest valid neighbour within
-        two cells, else 0.
+        float32 metres on the grid of :func:`label_grid` (``(H, W)``, or smaller for a randomised close-up):
+        cell (row i, column j) holds the height above the table of the highest
+        surface point that lies over grid cell (j, i) (scale ``label_grid(...)[2]`` px/m; for the top-down
+        camera over the ground, ground pixel (j, i) at ``camera.plane_px_per_m``).  Cells that no image pixel
+        reaches (hidden behind an object) take the lowest valid neighbour within two cells, else 0.  A tilted
+        camera or table is handled exactly: every pixel is back-projected to 3-D and expressed in the table
+        frame.
     """
     height, width = depth.shape
-    ez = camera.eye[2]
     rows, cols = np.mgrid[0:height, 0:width]
-    factor = depth / ez
-    u = np.rint((cols - camera.cx) * factor + camera.cx).astype(np.int64)
-    v = np.rint((rows - camera.cy) * factor + camera.cy).astype(np.int64)
-    z = np.maximum(ez - depth, 0.0).astype(np.float32)
+    if _exact_top_down(camera, table):
+        ez = camera.eye[2]
+        factor = depth / ez
+        u = np.rint((cols - camera.cx) * factor + camera.cx).astype(np.int64)
+        v = np.rint((rows - camera.cy) * factor + camera.cy).astype(np.int64)
+        z = np.maximum(ez - depth, 0.0).astype(np.float32)
+    else:
+        origin, axes, scale, gcx, gcy, (height, width) = label_grid(camera, table)
+        # camera frame → table frame in one affine map, float32: p_table = p_cam @ (R @ axes) + (eye - origin) @ axes
+        linear = (camera.rotation @ axes).astype(np.float32)
+        offset = ((np.asarray(camera.eye) - origin) @ axes).astype(np.float32)
+        d = depth.astype(np.float32)
+        x = (cols.astype(np.float32) - np.float32(camera.cx)) * d / np.float32(camera.fx)
+        y = (rows.astype(np.float32) - np.float32(camera.cy)) * d / np.float32(camera.fy)
+        local = [x * linear[0, k] + y * linear[1, k] + d * linear[2, k] + offset[k] for k in range(3)]
+        u = np.rint(gcx + local[0] * scale).astype(np.int64)
+        v = np.rint(gcy - local[1] * scale).astype(np.int64)
+        z = np.maximum(local[2], 0.0).astype(np.float32)
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     flat = np.full(height * width, -1.0, dtype=np.float32)
     np.maximum.at(flat, (v[inside] * width + u[inside]), z[inside])
@@ -177,7 +260,8 @@ def orthographic_height_map(depth: np.ndarray, camera: Camera) -> np.ndarray:
         if not holes.any():
             break
         lowest = cv2.erode(np.where(holes, np.float32(np.inf), grid), np.ones((3, 3), np.uint8))
-        grid = np.where(holes & np.isfinite(lowest), lowest, grid)
+        # (cv2's default border is FLT_MAX: a hole cell at the grid edge without valid neighbours stays a hole)
+        grid = np.where(holes & (lowest < np.float32(1e30)), lowest, grid)
     return np.where(grid < 0, np.float32(0.0), grid).astype(np.float32)
 
 
@@ -328,7 +412,8 @@ def _centre_run(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray,
 
 
 def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: np.random.Generator,
-                 n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300) -> np.ndarray:
+                 n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
+                 table: Table | None = None) -> np.ndarray:
     """Positive grasps of a scene, in image pixels.
 
     ``n_centres`` random object cells (height above ``min_height`` + 1 mm) × ``n_angles`` angles in
@@ -341,7 +426,7 @@ def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: 
         ``(M, 5)`` float64 rows ``(cx, cy, angle, length, jaw)``: image pixels (the height-map point lifted
         to its surface height and projected through the camera), effgrasp angle in radians.
     """
-    px_per_m = camera.plane_px_per_m
+    px_per_m = camera.plane_px_per_m if _exact_top_down(camera, table) else label_grid(camera, table)[2]
     cells = np.argwhere(height_map > gripper.min_height + 1e-3)
     if len(cells) == 0:
         return np.zeros((0, 5))
@@ -375,15 +460,44 @@ def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: 
     grasps = grasps[np.sort(first)]
     if len(grasps) > max_grasps:
         grasps = grasps[np.sort(rng.choice(len(grasps), size=max_grasps, replace=False))]
-    return ortho_to_image(grasps, height_map, camera)
+    return ortho_to_image(grasps, height_map, camera, table)
 
 
-def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera) -> np.ndarray:
-    """Map grasps ``(M, 5)`` from height-map pixels to image pixels: the centre is lifted to the surface
-    height under it and projected; length and jaw scale by ``eye_z / (eye_z - h)``; the angle is kept
-    (a top-down camera scales the image about the principal point)."""
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera,
+                   table: Table | None = None) -> np.ndarray:
+    """Map grasps ``(M, 5)`` from height-map pixels to image pixels.
+
+    Top-down camera over the ground: the centre is lifted to the surface height under it and projected;
+    length and jaw scale by ``eye_z / (eye_z - h)``; the angle is kept (the camera scales the image about the
+    principal point).  Otherwise (tilt, principal point offset, tilted or raised table): the centre and the
+    two ends of the opening and of the jaw, all at the centre's surface height, are projected through the
+    camera; the image angle and opening are those of the projected opening segment (exact), the jaw the
+    length of the projected jaw segment.  Under tilt the projected rectangle is slightly trapezoidal: its two
+    jaw-side edges differ from the written jaw by a factor within ``1 ± L sin(θ) / 2D`` (opening L, camera
+    distance D, total tilt θ ≤ 5° + 2° by default): under 1 % for L/D ≤ 0.15 (most views), at most 4 % for
+    the closest close-up (8.5 cm seen from 13 cm), which the written rectangle ignores.
+    """
     col = np.clip(np.rint(grasps[:, 0]).astype(int), 0, height_map.shape[1] - 1)
     row = np.clip(np.rint(grasps[:, 1]).astype(int), 0, height_map.shape[0] - 1)
+    if not _exact_top_down(camera, table):
+        heights = height_map[row, col].astype(np.float64)
+        angle, half_length, half_jaw = grasps[:, 2], grasps[:, 3] / 2, grasps[:, 4] / 2
+        along = np.stack([np.cos(angle), -np.sin(angle)], axis=1)  # grid pixels, image-like axes
+        across = np.stack([np.sin(angle), np.cos(angle)], axis=1)
+        points = [grasps[:, :2], grasps[:, :2] - along * half_length[:, None],
+                  grasps[:, :2] + along * half_length[:, None], grasps[:, :2] - across * half_jaw[:, None],
+                  grasps[:, :2] + across * half_jaw[:, None]]
+        centre, p0, p1, q0, q1 = (camera.project(grid_to_world(p, heights, camera, table))[:, :2] for p in points)
+        out = grasps.copy()
+        out[:, :2] = centre
+        out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
+        out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
+        out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
+        return out
     ez = camera.eye[2]
     zoom = ez / (ez - height_map[row, col].astype(np.float64))
     out = grasps.copy()
@@ -394,12 +508,33 @@ def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera) -
     return out
 
 
-def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera) -> np.ndarray:
+def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera, table: Table | None = None) -> np.ndarray:
     """Inverse of :func:`ortho_to_image` using the depth image at each grasp centre: ``(M, 5)`` image-pixel
-    grasps → height-map pixels."""
+    grasps → height-map pixels (tilted case: the centre and the segment ends are back-projected at the
+    centre's depth, so the inverse is exact only to first order in the tilt)."""
     grasps = np.asarray(grasps, dtype=np.float64).reshape(-1, 5)
     col = np.clip(np.rint(grasps[:, 0]).astype(int), 0, depth.shape[1] - 1)
     row = np.clip(np.rint(grasps[:, 1]).astype(int), 0, depth.shape[0] - 1)
+    if not _exact_top_down(camera, table):
+        origin, axes, scale, gcx, gcy, _ = label_grid(camera, table)
+        d = depth[row, col].astype(np.float64)
+        angle, half_length, half_jaw = grasps[:, 2], grasps[:, 3] / 2, grasps[:, 4] / 2
+        along = np.stack([np.cos(angle), -np.sin(angle)], axis=1)
+        across = np.stack([np.sin(angle), np.cos(angle)], axis=1)
+        ends = [grasps[:, :2], grasps[:, :2] - along * half_length[:, None],
+                grasps[:, :2] + along * half_length[:, None], grasps[:, :2] - across * half_jaw[:, None],
+                grasps[:, :2] + across * half_jaw[:, None]]
+        grid = []
+        for point in ends:
+            local = (camera.back_project(point[:, 0], point[:, 1], d) - origin) @ axes
+            grid.append(np.stack([gcx + local[:, 0] * scale, gcy - local[:, 1] * scale], axis=1))
+        centre, p0, p1, q0, q1 = grid
+        out = grasps.copy()
+        out[:, :2] = centre
+        out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
+        out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
+        out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
+        return out
     shrink = depth[row, col].astype(np.float64) / camera.eye[2]
     out = grasps.copy()
     out[:, 0] = camera.cx + (grasps[:, 0] - camera.cx) * shrink
@@ -409,14 +544,15 @@ def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera) -> np.
     return out
 
 
-def check_image_grasps(depth: np.ndarray, grasps: np.ndarray, camera: Camera, gripper: Gripper) -> np.ndarray:
+def check_image_grasps(depth: np.ndarray, grasps: np.ndarray, camera: Camera, gripper: Gripper,
+                       table: Table | None = None) -> np.ndarray:
     """:func:`analytic_check` of image-pixel grasps ``(M, 5)`` (cx, cy, angle, length, jaw) of a scene with
     perfect depth ``depth (H, W)`` metres; returns ``(M,)`` bool."""
     grasps = np.asarray(grasps, dtype=np.float64).reshape(-1, 5)
-    ortho = image_to_ortho(grasps, depth, camera)
-    height_map = orthographic_height_map(depth, camera)
-    return analytic_check(height_map, ortho[:, :2], ortho[:, 2], ortho[:, 3], ortho[:, 4], gripper,
-                          camera.plane_px_per_m)
+    ortho = image_to_ortho(grasps, depth, camera, table)
+    height_map = orthographic_height_map(depth, camera, table)
+    px_per_m = camera.plane_px_per_m if _exact_top_down(camera, table) else label_grid(camera, table)[2]
+    return analytic_check(height_map, ortho[:, :2], ortho[:, 2], ortho[:, 3], ortho[:, 4], gripper, px_per_m)
 
 
 def jacquard_lines(grasps: np.ndarray) -> str:
@@ -428,12 +564,27 @@ def jacquard_lines(grasps: np.ndarray) -> str:
     return "".join(line + "\n" for line in lines)
 
 
+def read_grasps(path: str | Path) -> np.ndarray:
+    """Effgrasp grasps ``(M, 5)`` (cx, cy, angle, length, jaw) of a ``_grasps.txt`` file, read by the
+    Jacquard label reader (:func:`effgrasp.data.labels.read_jacquard_grasps`; NaN lines dropped) with the
+    reader's angle sign (``angle = THETA_SIGN · radians(theta)``, inverse of :func:`jacquard_lines`)."""
+    from effgrasp.data.jacquard import THETA_SIGN
+    from effgrasp.data.labels import read_jacquard_grasps
+
+    rows, _ = read_jacquard_grasps(Path(path))
+    rows[:, 2] = THETA_SIGN * np.radians(rows[:, 2])
+    return rows
+
+
 def grasps_from_jacquard_lines(text: str) -> np.ndarray:
-    """Parse ``x;y;theta;w;h`` lines into effgrasp grasps ``(M, 5)`` (inverse of :func:`jacquard_lines`)."""
-    rows = [[float(v) for v in line.split(";")] for line in text.splitlines() if line.strip()]
-    table = np.asarray(rows, dtype=np.float64).reshape(-1, 5)
-    table[:, 2] = -np.radians(table[:, 2])
-    return table
+    """:func:`read_grasps` of ``x;y;theta;w;h`` text (kept for callers holding the text; prefer
+    :func:`read_grasps` on the file)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as directory:
+        path = Path(directory) / "grasps.txt"
+        path.write_text(text)
+        return read_grasps(path)
 
 
 # ----------------------------------------------------------------------------------------------- scenes
@@ -442,36 +593,57 @@ def grasps_from_jacquard_lines(text: str) -> np.ndarray:
 def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[str, Any]], camera: Camera,
                 gripper: Gripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
                 n_angles: int = 12, max_grasps: int = 300, validate: bool = False,
-                min_grasps: int = 1) -> Path | None:
+                min_grasps: int = 1, table: Table | None = None, randomized: dict[str, Any] | None = None,
+                textures: Sequence[str] = ()) -> Path | None:
     """Drop the objects, settle, render, label and write one scene; ``None`` (nothing written) when an object
     fails to load, an object leaves the view or touches the image border, or fewer than ``min_grasps``
     grasps are found.  With ``validate`` only grasps that also succeed in :func:`effgrasp.sim.grasp_trials`
-    are written.  Returns the scene directory."""
-    plane = reset_world(client)
+    are written.  Returns the scene directory.
+
+    ``randomized`` (the values of :func:`effgrasp.randomize.draw`) turns on the randomised look: table colour
+    or one of ``textures``, lighting, camera white balance / gamma / noise, and the sensor depth written as
+    ``0_<id>_stereo_depth.tiff`` (holes = 0) beside the perfect depth; records with ``"distractor": true``
+    are clutter (not in the mask, not required to be visible or inside the image).  ``table`` is the
+    support plane (default: the ground plane)."""
+    plane = reset_world(client, table)
+    if randomized is not None:
+        look = randomized["rgb"]
+        texture = -1
+        if look["table_texture"] >= 0 and textures:
+            texture = pybullet.loadTexture(textures[look["table_texture"] % len(textures)], physicsClientId=client)
+        pybullet.changeVisualShape(plane, -1, rgbaColor=look["table_rgba"], textureUniqueId=texture,
+                                   physicsClientId=client)
     bodies = []
     for record in records:
         body = add_object(client, record)
         if body < 0:
             return None
         bodies.append(body)
-    steps = settle(client, bodies)
+    if randomized is None:
+        steps = settle(client, bodies)
+    else:  # several objects on a tilted table: a looser tolerance, fewer steps and solver iterations
+        pybullet.setPhysicsEngineParameter(numSolverIterations=10, physicsClientId=client)
+        steps = settle(client, bodies, 360, 24, 5e-3)
     settled = []
     for record, body in zip(records, bodies, strict=True):
         position, orientation = pybullet.getBasePositionAndOrientation(body, physicsClientId=client)
         settled.append({**record, "position": [float(v) for v in position],
                         "orientation": [float(v) for v in orientation]})
-    rgb, depth, segmentation = render(client, camera, renderer)
-    objects = (segmentation >= 0) & (segmentation != plane)
-    for body in bodies:
+    rgb, depth, segmentation = render(client, camera, renderer, None if randomized is None else randomized["rgb"]["light"])
+    targets = [body for record, body in zip(records, bodies, strict=True) if not record.get("distractor")]
+    objects = np.isin(segmentation, targets) if randomized is not None else (segmentation >= 0) & (segmentation != plane)
+    for body in targets:
         if not (segmentation == body).any():
             return None
     if objects[0].any() or objects[-1].any() or objects[:, 0].any() or objects[:, -1].any():
         return None
-    height_map = orthographic_height_map(depth, camera)
-    grasps = label_grasps(height_map, camera, gripper, rng, n_centres, n_angles, max_grasps)
+    height_map = orthographic_height_map(depth, camera, table)
+    grasps = label_grasps(height_map, camera, gripper, rng, n_centres, n_angles, max_grasps, table)
     scene = {"id": scene_id, "camera": camera.to_dict(), "gripper": gripper.to_dict(), "objects": settled,
              "physics": {"timestep": TIMESTEP_S, "gravity": [0.0, 0.0, -9.81], "settle_steps": steps},
              "pybullet_data": "relative to pybullet_data.getDataPath()"}
+    if randomized is not None:
+        scene.update(table=(table or Table()).to_dict(), randomization=randomized)
     if validate and len(grasps):
         from effgrasp.sim import grasp_trials
 
@@ -482,10 +654,21 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
     directory = Path(out) / scene_id
     directory.mkdir(parents=True, exist_ok=True)
     prefix = directory / f"0_{scene_id}_"
+    if randomized is not None:
+        from effgrasp.randomize import camera_rgb
+
+        rgb = camera_rgb(rgb, randomized["rgb"], rng)
     cv2.imwrite(f"{prefix}RGB.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(f"{prefix}mask.png", objects.astype(np.uint8) * 255)
+    # (randomised scenes: the fastest zlib level; the fixed generator keeps the default, and its bytes)
+    level = {} if randomized is None else {"compressionargs": {"level": 1}}
     tifffile.imwrite(f"{prefix}perfect_depth.tiff", depth.astype(np.float32), compression="zlib",
-                     metadata=None, software=None)
+                     metadata=None, software=None, **level)
+    if randomized is not None:
+        from effgrasp.randomize import sensor_depth
+
+        tifffile.imwrite(f"{prefix}stereo_depth.tiff", sensor_depth(depth, randomized["sensor"], rng),
+                         compression="zlib", compressionargs={"level": 1}, metadata=None, software=None)
     Path(f"{prefix}grasps.txt").write_text(jacquard_lines(grasps))
     scene["n_grasps"] = int(len(grasps))
     (directory / "scene.json").write_text(json.dumps(scene, indent=1, sort_keys=True))
@@ -496,7 +679,8 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
                     objects_per_scene: int = 1, shape: str = "urdf", renderer: str = "tiny",
                     validate: bool = False, n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
                     max_attempts: int = 20, camera_height: float = 0.6, view_width: float = 0.4,
-                    gripper: Gripper | None = None, progress: bool = True) -> list[Path]:
+                    gripper: Gripper | None = None, progress: bool = True, randomize: bool = False,
+                    randomization: Randomization | None = None) -> list[Path]:
     """Generate ``scenes`` scenes under ``out`` (see the module doc); deterministic in ``seed``.
 
     Scene ``i`` draws from ``numpy.random.default_rng([seed, i])`` in a freshly reset world, so it does not
@@ -508,6 +692,11 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
         objects: ``train`` or ``test`` family of ``random_urdfs`` (ignored for primitive ``shape``s).
         shape: ``urdf`` (random_urdfs), ``bar`` (thin boxes lying flat) or ``box``.
         renderer: ``tiny`` (TinyRenderer) or ``egl`` (falls back to tiny with a warning).
+        randomize: draw camera, table, objects, clutter, lighting, colours and the depth sensor of every
+            attempt from ``randomization`` (:mod:`effgrasp.randomize`; default ranges when None) instead of
+            the fixed top-down camera (``camera_height`` / ``view_width`` / ``objects_per_scene`` are then
+            unused); writes ``stereo_depth.tiff`` too.  Off, the output is the same bytes as before the
+            randomisation existed.
     Returns:
         The scene directories, in order.
     Raises:
@@ -522,14 +711,25 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
     prefix = objects if shape == "urdf" else shape
     client, used = connect(renderer)
     directories = []
+    textures_dir = tempfile.TemporaryDirectory() if randomize else None
+    textures = table_textures(textures_dir.name, seed=seed) if textures_dir is not None else []
+    ranges = randomization or Randomization()
     try:
         for index in tqdm(range(scenes), disable=not progress, desc="scenes", unit="scene"):
             rng = np.random.default_rng([seed, index])
             scene_id = f"{prefix}{seed:04d}_{index:05d}"
             for _ in range(max_attempts):
-                records = sample_object_records(rng, family, objects_per_scene, shape)
-                directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
-                                        n_angles, max_grasps, validate)
+                if randomize:
+                    values = draw(rng, ranges, res)
+                    camera, table = randomized_camera(values, res), Table(**values["table"])
+                    records = randomized_records(rng, values, family, shape, table)
+                    directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
+                                            n_angles, max_grasps, validate, table=table, randomized=values,
+                                            textures=textures)
+                else:
+                    records = sample_object_records(rng, family, objects_per_scene, shape)
+                    directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
+                                            n_angles, max_grasps, validate)
                 if directory is not None:
                     directories.append(directory)
                     break
@@ -537,27 +737,101 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
                 raise RuntimeError(f"scene {scene_id}: no valid draw in {max_attempts} attempts")
     finally:
         pybullet.disconnect(client)
+        if textures_dir is not None:
+            textures_dir.cleanup()
     return directories
 
 
-# An absolute path: a relative "../conf" is resolved as the Python module ``conf`` when the module lives in a
-# package, which fails outside the repository root.
-from effgrasp.config import CONF_DIR  # noqa: E402
+def randomized_camera(values: dict[str, Any], res: int) -> Camera:
+    """The camera of :func:`effgrasp.randomize.draw`'s values: it looks at ``look_at`` on the table from
+    ``distance`` metres, its axis ``tilt_deg`` off world vertical toward ``azimuth_deg``; near/far planes
+    sized to the distance (near 1 cm, so that close-ups do not clip tall objects)."""
+    cam = values["camera"]
+    table = Table(**values["table"])
+    x, y = cam["look_at"]
+    look = np.array([x, y, table.height_at(x, y)])
+    tilt, azimuth = math.radians(cam["tilt_deg"]), math.radians(cam["azimuth_deg"])
+    direction = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])
+    eye = look + cam["distance"] * direction
+    return Camera(width=res, height=res, fov_deg=cam["fov_deg"], eye=tuple(float(v) for v in eye), near=0.01,
+                  far=float(cam["distance"]) + 1.0, look_at=tuple(float(v) for v in look),
+                  principal_offset=tuple(float(v) for v in cam["principal_offset"]))
 
 
-@hydra.main(config_path=CONF_DIR, config_name="synth", version_base="1.3")
-def main(cfg: DictConfig) -> None:
-    """Console entry ``effgrasp-synth`` (Hydra; the config is ``conf/synth.yaml``): parses and calls
-    :func:`generate_scenes`."""
-    gripper = Gripper.from_dict(OmegaConf.to_container(cfg.gripper)) if cfg.get("gripper") else None
+def _record_extent(record: dict[str, Any]) -> float:
+    """Largest side (metres) of an object record."""
+    if record["kind"] == "box":
+        return 2.0 * max(record["half_extents"])
+    return record["scale"] * native_extent(record["object_id"])
+
+
+def randomized_records(rng: np.random.Generator, values: dict[str, Any], family: Sequence[int], shape: str,
+                       table: Table) -> list[dict[str, Any]]:
+    """Object records (:func:`sample_object_records` with the drawn count, extent range and spread, dropped
+    onto the table) followed by the flat distractor plates (``"distractor": true``: static bodies lying on
+    the table, so that they cost no settling)."""
+    drawn = values["objects"]
+    records = sample_object_records(rng, family, drawn["count"], shape, tuple(drawn["extent_range"]),
+                                    drawn["spread"])
+    x0, y0 = values["camera"]["look_at"]
+    # apart, so that the objects fall side by side instead of onto each other (object-object contacts
+    # make a physics step 4x dearer); an object that finds no free place in 20 draws is left out
+    half_view = values["camera"]["distance"] * math.tan(math.radians(values["camera"]["fov_deg"]) / 2.0)
+    placed: list[dict[str, Any]] = []
+    for index, record in enumerate(records):
+        size = _record_extent(record)
+        reach = max(0.42 * half_view - size / 2.0, 0.0)
+        for _ in range(20):
+            x, y = (float(v) for v in rng.uniform(-reach, reach, size=2))
+            if all(math.dist((x + x0, y + y0), other["position"][:2]) >= 0.55 * (size + _record_extent(other))
+                   for other in placed):
+                break
+        else:
+            continue
+        lift = record["position"][2] - 0.06 * index  # sample_object_records stacked them 6 cm apart
+        record["position"] = [x + x0, y + y0, lift + table.height_at(x + x0, y + y0)]
+        placed.append(record)
+    records = placed
+    for plate in values["distractors"]:
+        x, y = plate["xy"][0] + x0, plate["xy"][1] + y0
+        _, orientation = pybullet.multiplyTransforms([0, 0, 0], table.quaternion, [0, 0, 0],
+                                                     pybullet.getQuaternionFromEuler([0.0, 0.0, plate["yaw"]]))
+        normal = table.rotation[:, 2] * plate["half_extents"][2]
+        records.append(dict(kind="box", object_id=-1, half_extents=plate["half_extents"], mass=0.0,
+                            position=[x + normal[0], y + normal[1], table.height_at(x, y) + normal[2]],
+                            orientation=list(orientation), rgba=plate["rgba"], distractor=True))
+    return records
+
+
+def synth(cfg: DictConfig) -> list[Path]:
+    """``effgrasp-synth``'s task: :func:`generate_scenes` with the settings of ``conf/synth.yaml``; a bad
+    setting raises :class:`effgrasp.errors.ConfigError` (one line from the entry point)."""
+    try:
+        gripper = Gripper.from_dict(OmegaConf.to_container(cfg.gripper)) if cfg.get("gripper") else None
+        ranges = Randomization.from_dict(OmegaConf.to_container(cfg.randomization, resolve=True)
+                                         if cfg.get("randomization") else None)
+        object_family(str(cfg.objects))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(str(err)) from err
+    if str(cfg.shape) not in SHAPES:
+        raise ConfigError(f"shape must be one of {SHAPES}, got {cfg.shape!r}")
     directories = generate_scenes(cfg.out, int(cfg.scenes), res=int(cfg.res), seed=int(cfg.seed),
                                   objects=str(cfg.objects), objects_per_scene=int(cfg.objects_per_scene),
                                   shape=str(cfg.shape), renderer=str(cfg.renderer), validate=bool(cfg.validate),
                                   n_centres=int(cfg.n_centres), n_angles=int(cfg.n_angles),
                                   max_grasps=int(cfg.max_grasps), max_attempts=int(cfg.max_attempts),
                                   camera_height=float(cfg.camera_height), view_width=float(cfg.view_width),
-                                  gripper=gripper, progress=bool(cfg.progress))
+                                  gripper=gripper, progress=bool(cfg.progress),
+                                  randomize=bool(cfg.get("randomize", False)), randomization=ranges)
     print(f"wrote {len(directories)} scenes to {cfg.out}")
+    return directories
+
+
+@hydra.main(config_path=CONF_DIR, config_name="synth", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Console entry ``effgrasp-synth`` (Hydra; the config is ``conf/synth.yaml``): parses and runs
+    :func:`synth` through :func:`effgrasp.config.run_entry_point` (bad input: one line, exit status 2)."""
+    run_entry_point("effgrasp-synth", synth, cfg)
 
 
 if __name__ == "__main__":

@@ -24,23 +24,17 @@ from effgrasp.checks import check_run_dir, check_train_config, preflight_samples
 from effgrasp.config import (
     CONF_DIR,
     CheckpointError,
-    count_parameters,
     git_commit,
     run_entry_point,
     task_overrides,
     to_plain,
     write_json,
 )
+from effgrasp.finetune import freeze_callbacks, init_config, load_net_weights
+from effgrasp.models.blocks import count_parameters
+from effgrasp.runs import instantiate_group, stage_figures
 
 log = logging.getLogger("effgrasp.train")
-
-
-def instantiate_group(cfg: DictConfig | None) -> list:
-    """Instantiate every entry of a dict-of-configs group (``callbacks``, ``logger``); entries set to
-    null are skipped, and a null or empty group gives []."""
-    if not cfg:
-        return []
-    return [instantiate(node) for node in cfg.values() if node is not None and "_target_" in node]
 
 
 def check_complete_checkpoint(path: Path) -> None:
@@ -71,18 +65,10 @@ def resolve_resume(ckpt_path: str | None, output_dir: Path) -> str | None:
     return str(ckpt_path)
 
 
-def stage_figures(results: list[dict], stage: str) -> dict[str, float]:
-    """``[{"val/acc": …, "val/acc_topk": …, "val/loss": …}]`` → ``{"acc": …, "acc_topk": …, "loss": …}``."""
-    merged: dict[str, float] = {}
-    for row in results:
-        merged.update(row)
-    prefix = f"{stage}/"
-    wanted = ("acc", "acc_topk", "loss")
-    return {key: float(merged[prefix + key]) for key in wanted if prefix + key in merged}
-
-
 def run_info(cfg: DictConfig) -> dict[str, Any]:
     """The plain-data description of a run that checkpoints carry (see `effgrasp.config.load_checkpoint`)."""
+    from effgrasp.detector import data_pixel_scale
+
     data = to_plain(cfg.data)
     data.pop("_target_", None)
     return {
@@ -90,6 +76,8 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
         "representation": to_plain(cfg.representation),
         "data": data,
         "module": {k: v for k, v in to_plain(cfg.module).items() if k not in ("_target_", "optimizer", "scheduler")},
+        # metres per network-input pixel at the object plane (synthetic scenes; None for Cornell / Jacquard)
+        "pixel_scale_m": data_pixel_scale(data),
     }
 
 
@@ -97,6 +85,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     """Fit, select on val, test once; write and return the run's ``metrics.json`` payload."""
     started = time.time()
     check_train_config(cfg)
+    cfg = init_config(cfg, task_overrides())  # init_from: model and modality from the checkpoint
     output_dir = Path(cfg.paths.output_dir)
     check_run_dir(output_dir, cfg.get("ckpt_path"))
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -106,10 +95,12 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(cfg.data, representation=representation)
     log.info("preflight: %d samples decoded before fitting", preflight_samples(datamodule))
     net = instantiate(cfg.model)
+    if cfg.get("init_from"):
+        load_net_weights(net, cfg.init_from)
     module = instantiate(cfg.module, net=net)
     module.run_info = run_info(cfg)
 
-    callbacks = instantiate_group(cfg.get("callbacks"))
+    callbacks = instantiate_group(cfg.get("callbacks")) + freeze_callbacks(cfg)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=instantiate_group(cfg.get("logger")) or False)
 
     trainer.fit(module, datamodule=datamodule, ckpt_path=resolve_resume(cfg.get("ckpt_path"), output_dir))

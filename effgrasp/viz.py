@@ -28,8 +28,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from effgrasp.geometry import grasps_to_polygons
+from effgrasp.representation import MAP_KEYS
 
-MAP_KEYS = ("q", "cos", "sin", "width")
 # BGR colours of draw_grasps (it returns a BGR canvas for cv2.imwrite, as effgrasp.predict did).
 OPENING_BGR = (0, 200, 0)
 JAW_BGR = (0, 0, 255)

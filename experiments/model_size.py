@@ -27,12 +27,12 @@ from torch import nn
 
 from effgrasp.config import (
     CONF_DIR,
-    count_parameters,
     git_commit,
     run_entry_point,
     task_overrides,
     write_json,
 )
+from effgrasp.models.blocks import count_parameters
 from effgrasp.precision import default_precision, prepare_net, run_net
 
 

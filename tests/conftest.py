@@ -21,3 +21,25 @@ def data_root() -> Path:
     if not root.is_dir():
         pytest.skip(f"real dataset samples not found at {root} (set EFFGRASP_DATA to their folder)")
     return root
+
+
+# Generated scenes: what every test that is not about the real files' format runs on (no ../shared needed).
+SYNTH_SCENES = {"train": 12, "test": 6}
+SYNTH_RES = 128
+
+
+@pytest.fixture(scope="session")
+def synthetic_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Small synthetic dataset made by `effgrasp.synth.generate_scenes` (pybullet, Jacquard's on-disk format,
+    read by ``data=synthetic`` / `JacquardDataset`): ``<root>/train`` holds ``SYNTH_SCENES["train"]`` scenes
+    of the train object family (seed 0), ``<root>/test`` ``SYNTH_SCENES["test"]`` scenes of the unseen test
+    family (seed 1), ``SYNTH_RES`` px square, one image per scene. About 2 s on one CPU core; generated once
+    per session. Tests that damage files copy scenes out of it first: it is shared.
+    """
+    from effgrasp.synth import generate_scenes
+
+    root = tmp_path_factory.mktemp("synthetic")
+    for (objects, scenes), seed in zip(SYNTH_SCENES.items(), (0, 1), strict=True):
+        generate_scenes(root / objects, scenes, res=SYNTH_RES, seed=seed, objects=objects, progress=False)
+    return root
+

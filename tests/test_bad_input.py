@@ -95,8 +95,10 @@ def huge_png(path: Path, side: int = 100_000) -> Path:
     """A PNG whose header says ``side``×``side`` RGB and that holds no pixel data (decoding it fails)."""
     header = side.to_bytes(4, "big") * 2 + bytes([8, 2, 0, 0, 0])
     chunk = b"IHDR" + header
+    idat = b"IDAT" + zlib.compress(b"\x00" * 16)  # a few bytes of pixel data: header readers see a whole PNG
     path.write_bytes(b"\x89PNG\r\n\x1a\n" + len(header).to_bytes(4, "big") + chunk
-                     + zlib.crc32(chunk).to_bytes(4, "big"))
+                     + zlib.crc32(chunk).to_bytes(4, "big")
+                     + (len(idat) - 4).to_bytes(4, "big") + idat + zlib.crc32(idat).to_bytes(4, "big"))
     return path
 
 
@@ -108,6 +110,13 @@ def huge_npy(path: Path, side: int = 100_000) -> Path:
     return path
 
 
+def scenes_copy(synthetic_root: Path, target: Path, count: int = 6) -> Path:
+    """A copy of the first ``count`` generated train scenes (a dataset root that a case may damage)."""
+    for scene in sorted((synthetic_root / "train").iterdir())[:count]:
+        shutil.copytree(scene, target / scene.name)
+    return target
+
+
 def cornell_copy(data_root: Path, target: Path, numbers: tuple[int, ...] = (100, 101, 102, 103, 104, 105)) -> Path:
     folder = target / "01"
     folder.mkdir(parents=True)
@@ -117,13 +126,25 @@ def cornell_copy(data_root: Path, target: Path, numbers: tuple[int, ...] = (100,
     return target
 
 
+def real_data(request: pytest.FixtureRequest) -> Path | None:
+    """`data_root` when the real samples are present, else None (their cases are then left out)."""
+    try:
+        return request.getfixturevalue("data_root")
+    except pytest.skip.Exception:
+        return None
+
+
 @pytest.fixture(scope="module")
-def sweep(data_root: Path, tmp_path_factory) -> dict:
-    """All cases of this file, run once; returns ``{case name: result}`` and the paths the tests check."""
+def sweep(synthetic_root: Path, tmp_path_factory, request) -> dict:
+    """All cases of this file, run once; returns ``{case name: result}`` and the paths the tests check.
+
+    Every case runs on generated scenes; the damaged Cornell copies (the Cornell reader's own files through
+    the CLI) are added to the same child process when the real samples are present."""
     tmp = tmp_path_factory.mktemp("bad_input")
     ckpt = write_checkpoint(tmp / "net.ckpt")
-    rgb = data_root / "cornell" / "01" / "pcd0100r.png"
-    depth_m = tifffile.imread(data_root / "cornell" / "01" / "pcd0100d.tiff")
+    scene = sorted((synthetic_root / "test").iterdir())[0]
+    rgb = next(scene.glob("*_RGB.png"))
+    depth_m = tifffile.imread(next(scene.glob("*_perfect_depth.tiff")))
     files = {
         "huge_png": huge_png(tmp / "huge.png"),
         "huge_npy": huge_npy(tmp / "huge.npy"),
@@ -147,15 +168,18 @@ def sweep(data_root: Path, tmp_path_factory) -> dict:
     tifffile.imwrite(files["rgb_float"], np.zeros((*depth_m.shape, 3), np.float32), photometric="rgb")
     files["not_ckpt"].write_text("not a checkpoint")
 
-    # Damaged Cornell copies (each differs from the real files in one way).
+    # Damaged copies of generated scenes (each differs from the generated files in one way).
     roots = {}
-    for kind in ("truncated_tiff", "text_tiff", "bad_cpos", "ok"):
-        roots[kind] = cornell_copy(data_root, tmp / f"cornell_{kind}")
-    tiff = roots["truncated_tiff"] / "01" / "pcd0103d.tiff"
-    tiff.write_bytes(tiff.read_bytes()[:3000])
-    (roots["text_tiff"] / "01" / "pcd0104d.tiff").write_text("not a tiff\n")
-    cpos = roots["bad_cpos"] / "01" / "pcd0102cpos.txt"
-    cpos.write_text(cpos.read_text() + "12.5 banana\n")
+    for kind in ("truncated_tiff", "text_tiff", "bad_grasps", "ok"):
+        roots[kind] = scenes_copy(synthetic_root, tmp / f"scenes_{kind}")
+    damaged = {kind: sorted(roots[kind].iterdir())[k].name
+               for k, kind in enumerate(("truncated_tiff", "text_tiff", "bad_grasps"), start=2)}
+    tiff = roots["truncated_tiff"] / damaged["truncated_tiff"] / f"0_{damaged['truncated_tiff']}_perfect_depth.tiff"
+    tiff.write_bytes(tiff.read_bytes()[: tiff.stat().st_size // 3])
+    (roots["text_tiff"] / damaged["text_tiff"] / f"0_{damaged['text_tiff']}_perfect_depth.tiff").write_text(
+        "not a tiff\n")
+    grasps = roots["bad_grasps"] / damaged["bad_grasps"] / f"0_{damaged['bad_grasps']}_grasps.txt"
+    grasps.write_text(grasps.read_text() + "12.5 banana\n")
 
     finished = tmp / "finished_run"
     finished.mkdir()
@@ -164,7 +188,7 @@ def sweep(data_root: Path, tmp_path_factory) -> dict:
     (interrupted / "checkpoints").mkdir(parents=True)
     shutil.copy(ckpt, interrupted / "checkpoints" / "last.ckpt")
 
-    train_base = ["data=cornell", "model=effgrasp_lite", "data.output_size=96", "data.batch_size=2",
+    train_base = ["data=synthetic", "data.test_root=null", "model=effgrasp_lite", "data.output_size=96", "data.batch_size=2",
                   "trainer.max_epochs=1", "++trainer.limit_train_batches=1", "++trainer.limit_val_batches=1",
                   "++trainer.limit_test_batches=1", "~callbacks.progress_bar", "trainer.enable_model_summary=false"]
     ok_root = f"data.root={roots['ok']}"
@@ -190,15 +214,15 @@ def sweep(data_root: Path, tmp_path_factory) -> dict:
                                                     f"hydra.run.dir={tmp / 'd1'}"]),
         "train_text_tiff": ("effgrasp.train", [*train_base, f"data.root={roots['text_tiff']}",
                                                f"hydra.run.dir={tmp / 'd2'}"]),
-        "train_bad_cpos": ("effgrasp.train", [*train_base, f"data.root={roots['bad_cpos']}",
-                                              f"hydra.run.dir={tmp / 'd3'}"]),
+        "train_bad_grasps": ("effgrasp.train", [*train_base, f"data.root={roots['bad_grasps']}",
+                                                f"hydra.run.dir={tmp / 'd3'}"]),
         "train_missing_root": ("effgrasp.train", [*train_base, f"data.root={tmp / 'nowhere'}",
                                                   f"hydra.run.dir={tmp / 'd4'}"]),
         # eval / export
-        "eval_no_ckpt": ("effgrasp.eval", ["data=cornell", ok_root, f"hydra.run.dir={tmp / 'e1'}"]),
-        "eval_not_ckpt": ("effgrasp.eval", ["data=cornell", ok_root, f"ckpt_path={files['not_ckpt']}",
+        "eval_no_ckpt": ("effgrasp.eval", ["data=synthetic", ok_root, f"hydra.run.dir={tmp / 'e1'}"]),
+        "eval_not_ckpt": ("effgrasp.eval", ["data=synthetic", ok_root, f"ckpt_path={files['not_ckpt']}",
                                             f"hydra.run.dir={tmp / 'e2'}"]),
-        "eval_batch_abc": ("effgrasp.eval", ["data=cornell", ok_root, f"ckpt_path={ckpt}", "data.batch_size=abc",
+        "eval_batch_abc": ("effgrasp.eval", ["data=synthetic", ok_root, f"ckpt_path={ckpt}", "data.batch_size=abc",
                                              f"hydra.run.dir={tmp / 'e3'}"]),
         "export_not_ckpt": ("effgrasp.export", [f"ckpt_path={files['not_ckpt']}", f"out={tmp / 'x.onnx'}",
                                                 f"hydra.run.dir={tmp / 'x1'}"]),
@@ -230,13 +254,25 @@ def sweep(data_root: Path, tmp_path_factory) -> dict:
                                     f"out={tmp / 'p13'}"]),
         "predict_no_ckpt": ("effgrasp.predict", [f"rgb={rgb}", f"depth={files['depth_m']}", f"out={tmp / 'p14'}"]),
     }
+    cornell = real_data(request)
+    if cornell is not None:  # the Cornell reader's damaged files through the CLI (real samples only)
+        croots = {kind: cornell_copy(cornell, tmp / f"cornell_{kind}") for kind in ("truncated", "text", "cpos")}
+        ctiff = croots["truncated"] / "01" / "pcd0103d.tiff"
+        ctiff.write_bytes(ctiff.read_bytes()[:3000])
+        (croots["text"] / "01" / "pcd0104d.tiff").write_text("not a tiff\n")
+        cpos = croots["cpos"] / "01" / "pcd0102cpos.txt"
+        cpos.write_text(cpos.read_text() + "12.5 banana\n")
+        cornell_base = ["data=cornell", *train_base[2:]]
+        for kind, run in (("truncated", "c1"), ("text", "c2"), ("cpos", "c3")):
+            cases[f"cornell_{kind}"] = ("effgrasp.train", [*cornell_base, f"data.root={croots[kind]}",
+                                                           f"hydra.run.dir={tmp / run}"])
     names = list(cases)
     before = {"finished": (finished / "metrics.json").read_bytes(),
               "interrupted": (interrupted / "checkpoints" / "last.ckpt").read_bytes()}
     # predict_mm_scaled_again must see predict_mm_scaled's files: keep them in order
     results = run_cases([cases[name] for name in names], tmp)
     return {"results": dict(zip(names, results, strict=True)), "tmp": tmp, "before": before,
-            "finished": finished, "interrupted": interrupted}
+            "finished": finished, "interrupted": interrupted, "damaged": damaged, "rgb": rgb}
 
 
 def test_config_errors_name_key_value_and_expectation(sweep):
@@ -270,13 +306,26 @@ def test_training_refuses_to_overwrite_a_run(sweep):
 
 
 def test_damaged_dataset_stops_before_the_first_epoch(sweep):
-    r = sweep["results"]
-    assert "pcd0103d.tiff: depth image cannot be decoded" in error_line(r["train_truncated_tiff"], "effgrasp-train")
-    assert "pcd0104d.tiff: depth image cannot be decoded" in error_line(r["train_text_tiff"], "effgrasp-train")
-    assert "pcd0102cpos.txt:" in error_line(r["train_bad_cpos"], "effgrasp-train")
+    r, damaged = sweep["results"], sweep["damaged"]
+    line = error_line(r["train_truncated_tiff"], "effgrasp-train")
+    assert f"0_{damaged['truncated_tiff']}_perfect_depth.tiff: depth image cannot be decoded" in line
+    line = error_line(r["train_text_tiff"], "effgrasp-train")
+    assert f"0_{damaged['text_tiff']}_perfect_depth.tiff: depth image cannot be decoded" in line
+    line = error_line(r["train_bad_grasps"], "effgrasp-train")
+    assert f"0_{damaged['bad_grasps']}_grasps.txt:" in line and "expected 'x;y;theta;w;h'" in line
     assert "nowhere: dataset root does not exist" in error_line(r["train_missing_root"], "effgrasp-train")
     for run in ("d1", "d2", "d3", "d4"):
         # the preflight decodes every sample before fitting: no epoch started, no checkpoint written
+        assert not (sweep["tmp"] / run / "checkpoints").exists()
+        assert not (sweep["tmp"] / run / "metrics.json").exists()
+
+
+def test_damaged_cornell_files_stop_before_the_first_epoch(sweep, data_root):
+    r = sweep["results"]
+    assert "pcd0103d.tiff: depth image cannot be decoded" in error_line(r["cornell_truncated"], "effgrasp-train")
+    assert "pcd0104d.tiff: depth image cannot be decoded" in error_line(r["cornell_text"], "effgrasp-train")
+    assert "pcd0102cpos.txt:" in error_line(r["cornell_cpos"], "effgrasp-train")
+    for run in ("c1", "c2", "c3"):
         assert not (sweep["tmp"] / run / "checkpoints").exists()
         assert not (sweep["tmp"] / run / "metrics.json").exists()
 
@@ -326,9 +375,10 @@ def test_predict_depth_units_and_bad_images(sweep):
 def test_predict_does_not_overwrite_its_outputs(sweep):
     r = sweep["results"]
     line = error_line(r["predict_mm_scaled_again"], "effgrasp-predict")
-    assert "pcd0100r_grasps.png: already exists; choose another out=DIR or pass overwrite=true" in line
+    stem = sweep["rgb"].stem
+    assert f"{stem}_grasps.png: already exists; choose another out=DIR or pass overwrite=true" in line
     out = sweep["tmp"] / "p5"
-    assert json.loads((out / "pcd0100r_grasps.json").read_text()) == json.loads(r["predict_mm_scaled"]["stdout"])
+    assert json.loads((out / f"{stem}_grasps.json").read_text()) == json.loads(r["predict_mm_scaled"]["stdout"])
 
 
 @pytest.mark.parametrize(("override", "message"), [

@@ -52,9 +52,9 @@ def test_gaussian_scale_factor_override(tmp_path):
 @pytest.mark.parametrize("trainer", group_options("trainer"))
 def test_every_trainer_config_composes(tmp_path, trainer):
     cfg = compose_config("train", [f"trainer={trainer}", "trainer.max_epochs=3"], tmp_path)
-    assert cfg.trainer.max_epochs == 3
     if trainer == "cpu":
-        assert isinstance(instantiate(cfg.trainer, logger=False), L.Trainer)
+        built = instantiate(cfg.trainer, logger=False)
+        assert isinstance(built, L.Trainer) and built.max_epochs == 3
     if trainer == "ddp":
         assert cfg.trainer.strategy == "ddp"
 
@@ -90,11 +90,24 @@ def test_every_data_config_has_the_documented_overrides(tmp_path, data):
     overrides = [f"data={data}", "data.root=/some/where", "data.batch_size=2", "data.modality=d",
                  "data.split=object", "data.fold=3", "seed=7", "++trainer.limit_train_batches=2"]
     cfg = compose_config("train", overrides, tmp_path)
-    assert cfg.data.root == "/some/where" and cfg.data.batch_size == 2 and cfg.data.fold == 3
-    assert cfg.data.seed == 7 and cfg.trainer.limit_train_batches == 2 and cfg.model.in_channels == 1
+    datamodule = instantiate(cfg.data, representation=instantiate(cfg.representation))
+    # the overrides reach the objects built from them: the reader looks in data.root, the net takes 1 channel
+    assert (datamodule.batch_size, datamodule.fold, datamodule.split, datamodule.seed) == (2, 3, "object", 7)
+    assert instantiate(cfg.model).forward(torch.zeros(1, 1, 32, 32))["q"].shape == (1, 1, 32, 32)
+    with pytest.raises(Exception, match="/some/where"):
+        datamodule.setup("fit")
 
 
 @pytest.mark.parametrize("name", ["eval", "predict", "export"])
 def test_other_entry_configs_compose(tmp_path, name):
     cfg = compose_config(name, ["ckpt_path=x.ckpt", *(["out=x.onnx"] if name == "export" else [])], tmp_path)
-    assert cfg.ckpt_path == "x.ckpt"
+    assert cfg.ckpt_path == "x.ckpt" and OmegaConf.missing_keys(cfg) == set()
+
+
+def test_eval_logger_is_off_by_default_and_selectable(tmp_path):
+    """``effgrasp-eval`` logs nowhere unless ``logger=…`` is given, and then it builds that logger."""
+    from effgrasp.runs import instantiate_group
+
+    assert instantiate_group(compose_config("eval", ["ckpt_path=x.ckpt"], tmp_path).get("logger")) == []
+    loggers = instantiate_group(compose_config("eval", ["ckpt_path=x.ckpt", "logger=csv"], tmp_path).logger)
+    assert [type(lg).__name__ for lg in loggers] == ["CSVLogger"]

@@ -1,4 +1,7 @@
-"""Bad input on damaged copies of real files (in tmp_path), known dirt, logging, and the cache."""
+"""Bad input on damaged copies (in tmp_path), known dirt, logging, and the cache.
+
+The Jacquard-format cases and the cache run on copies of generated scenes (`synthetic_root`, always
+available); the Cornell cases need Cornell's own files and run on copies of the real samples."""
 
 from __future__ import annotations
 
@@ -17,8 +20,6 @@ from effgrasp.data import DatasetError
 from effgrasp.data.cornell import CornellDataset
 from effgrasp.data.jacquard import JacquardDataset
 
-SCENE = "1d7830c5d0322518d95aa859a460a9ec"
-
 
 def cornell_copy(data_root: Path, tmp_path: Path, numbers: tuple[int, ...] = (100, 101, 132)) -> Path:
     folder = tmp_path / "cornell" / "01"
@@ -29,10 +30,12 @@ def cornell_copy(data_root: Path, tmp_path: Path, numbers: tuple[int, ...] = (10
     return tmp_path / "cornell"
 
 
-def jacquard_copy(data_root: Path, tmp_path: Path) -> Path:
-    target = tmp_path / "jacquard" / SCENE
-    shutil.copytree(data_root / "jacquard" / SCENE, target)
-    return tmp_path / "jacquard"
+def scenes_copy(synthetic_root: Path, tmp_path: Path, count: int = 3) -> tuple[Path, list[str]]:
+    """(root, scene ids) of a copy of the first ``count`` generated train scenes (one image each)."""
+    scenes = sorted((synthetic_root / "train").iterdir())[:count]
+    for scene in scenes:
+        shutil.copytree(scene, tmp_path / "scenes" / scene.name)
+    return tmp_path / "scenes", [scene.name for scene in scenes]
 
 
 def test_nonexistent_and_empty_roots_name_the_path_and_layout(tmp_path: Path) -> None:
@@ -63,11 +66,18 @@ def test_missing_depth_raises_at_construction_only_when_needed(data_root: Path, 
     with pytest.raises(DatasetError, match=r"pcd0100d.tiff: depth missing.*'rgbd' needs depth"):
         CornellDataset(root)
     assert len(CornellDataset(root, modality="rgb", cache=None)) == 3
-    jroot = jacquard_copy(data_root, tmp_path)
-    (jroot / SCENE / f"1_{SCENE}_stereo_depth.tiff").unlink()
-    assert len(JacquardDataset(jroot, depth="perfect")) == 3
-    with pytest.raises(DatasetError, match=rf"1_{SCENE}_stereo_depth.tiff: depth missing"):
-        JacquardDataset(jroot, depth="stereo")
+
+
+def test_missing_jacquard_depth_raises_only_for_the_depth_kind_used(synthetic_root: Path, tmp_path: Path) -> None:
+    root, scenes = scenes_copy(synthetic_root, tmp_path)
+    # generated scenes have perfect depth only: stereo is missing everywhere, the first file named
+    assert len(JacquardDataset(root, depth="perfect")) == 3
+    with pytest.raises(DatasetError, match=rf"0_{scenes[0]}_stereo_depth.tiff: depth missing"):
+        JacquardDataset(root, depth="stereo")
+    (root / scenes[1] / f"0_{scenes[1]}_perfect_depth.tiff").unlink()
+    with pytest.raises(DatasetError, match=rf"0_{scenes[1]}_perfect_depth.tiff: depth missing.*'rgbd' needs depth"):
+        JacquardDataset(root, depth="perfect")
+    assert len(JacquardDataset(root, depth="perfect", modality="rgb", cache=None)) == 3
 
 
 def test_depth_of_the_wrong_shape_raises_naming_the_file(data_root: Path, tmp_path: Path) -> None:
@@ -78,10 +88,15 @@ def test_depth_of_the_wrong_shape_raises_naming_the_file(data_root: Path, tmp_pa
         DatasetError, match=r"pcd0100d.tiff: depth has shape \(240, 320\), expected \(480, 640\)"
     ):
         dataset.read(0)
-    jroot = jacquard_copy(data_root, tmp_path)
-    tifffile.imwrite(jroot / SCENE / f"0_{SCENE}_perfect_depth.tiff", np.ones((1024, 1000), np.float32))
-    with pytest.raises(DatasetError, match=r"perfect_depth.tiff: depth has shape"):
-        JacquardDataset(jroot, cache=None).read(0)
+
+
+def test_jacquard_depth_of_the_wrong_shape_raises_naming_the_file(synthetic_root: Path, tmp_path: Path) -> None:
+    root, scenes = scenes_copy(synthetic_root, tmp_path)
+    side = cv2.imread(str(root / scenes[0] / f"0_{scenes[0]}_RGB.png")).shape[0]
+    tifffile.imwrite(root / scenes[0] / f"0_{scenes[0]}_perfect_depth.tiff", np.ones((side, side - 24), np.float32))
+    with pytest.raises(DatasetError, match=rf"0_{scenes[0]}_perfect_depth.tiff: depth has shape "
+                                           rf"\({side}, {side - 24}\), expected \({side}, {side}\)"):
+        JacquardDataset(root, cache=None).read(0)
 
 
 def test_garbage_rectangle_lines_raise_naming_file_and_line(data_root: Path, tmp_path: Path) -> None:
@@ -95,11 +110,15 @@ def test_garbage_rectangle_lines_raise_naming_file_and_line(data_root: Path, tmp
     path.write_text("\n".join(lines[:4] + lines[6:7]) + "\n")  # five vertex lines: a truncated rectangle
     with pytest.raises(DatasetError, match=r"pcd0101cpos.txt: 5 vertex lines"):
         CornellDataset(root)
-    jroot = jacquard_copy(data_root, tmp_path)
-    grasps = jroot / SCENE / f"2_{SCENE}_grasps.txt"
+
+
+def test_garbage_jacquard_lines_raise_naming_file_and_line(synthetic_root: Path, tmp_path: Path) -> None:
+    root, scenes = scenes_copy(synthetic_root, tmp_path)
+    grasps = root / scenes[2] / f"0_{scenes[2]}_grasps.txt"
+    n_lines = len(grasps.read_text().splitlines())
     grasps.write_text(grasps.read_text() + "1;2;3;4\n")
-    with pytest.raises(DatasetError, match=rf"2_{SCENE}_grasps.txt:\d+: expected 'x;y;theta;w;h'"):
-        JacquardDataset(jroot)
+    with pytest.raises(DatasetError, match=rf"0_{scenes[2]}_grasps.txt:{n_lines + 1}: expected 'x;y;theta;w;h'"):
+        JacquardDataset(root)
 
 
 def test_nan_rectangles_are_dropped_and_empty_samples_warned_once(
@@ -136,8 +155,8 @@ def count_decodes(monkeypatch: pytest.MonkeyPatch) -> dict[str, int]:
     return calls
 
 
-def test_memory_cache_decodes_once(data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    root = jacquard_copy(data_root, tmp_path)
+def test_memory_cache_decodes_once(synthetic_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    root, _ = scenes_copy(synthetic_root, tmp_path)
     dataset = JacquardDataset(root, cache="memory")
     calls = count_decodes(monkeypatch)
     first = dataset[1]
@@ -152,16 +171,16 @@ def test_memory_cache_decodes_once(data_root: Path, tmp_path: Path, monkeypatch:
 
 
 def test_disk_cache_is_shared_across_instances_and_keyed_by_mtime(
-    data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    synthetic_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    root = cornell_copy(data_root, tmp_path)
+    root, _ = scenes_copy(synthetic_root, tmp_path)
     cache_dir = tmp_path / "cache"
-    reference = CornellDataset(root, cache=None).read(0)
-    CornellDataset(root, cache="disk", cache_dir=cache_dir).read(0)
+    reference = JacquardDataset(root, cache=None).read(0)
+    JacquardDataset(root, cache="disk", cache_dir=cache_dir).read(0)
     assert len(list(cache_dir.glob("*.npz"))) == 1
     calls = count_decodes(monkeypatch)
-    later = CornellDataset(root, cache="disk", cache_dir=cache_dir)  # e.g. a new run or another worker
-    calls.update(imread=0, tiff=0)  # construction decodes RGB for the object-run signatures
+    later = JacquardDataset(root, cache="disk", cache_dir=cache_dir)  # e.g. a new run or another worker
+    calls.update(imread=0, tiff=0)
     raw = later.read(0)
     assert calls == {"imread": 0, "tiff": 0}
     np.testing.assert_array_equal(raw.rgb, reference.rgb)
@@ -170,4 +189,4 @@ def test_disk_cache_is_shared_across_instances_and_keyed_by_mtime(
     stat = depth_path.stat()
     os.utime(depth_path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # "edited" file → decoded again
     later.read(0)
-    assert calls == {"imread": 1, "tiff": 1}
+    assert calls == {"imread": 2, "tiff": 1}  # rgb + mask, depth

@@ -85,20 +85,53 @@ def test_datamodule_object_split_on_cornell(cornell_module: GraspDataModule) -> 
     assert cornell_module.train_dataset.augment and not cornell_module.eval_dataset.augment
 
 
-def test_loaders_collate_and_augment_only_train(cornell_module: GraspDataModule) -> None:
-    batch = next(iter(cornell_module.test_dataloader()))
-    assert batch["image"].shape == (4, 4, 300, 300) and batch["q"].shape == (4, 1, 300, 300)
-    assert isinstance(batch["polygons"], list) and len(batch["polygons"]) == 4
-    assert batch["index"].tolist() == cornell_module.indices["test"][:4]
-    eval_item = cornell_module.eval_dataset[batch["index"][0].item()]
+@pytest.fixture(scope="module")
+def synthetic_module(synthetic_root: Path) -> GraspDataModule:
+    module = GraspDataModule(
+        functools.partial(JacquardDataset, depth="perfect"),
+        root=str(synthetic_root / "train"),
+        split="object",
+        output_size=96,
+        batch_size=4,
+        seed=0,
+        augment=True,
+        cache="memory",
+    )
+    module.setup("fit")
+    return module
+
+
+def test_datamodule_object_split_on_generated_scenes(synthetic_module: GraspDataModule) -> None:
+    sizes = synthetic_module.split_sizes()
+    assert sizes["train"] + sizes["val"] + sizes["test"] == sizes["all"] == 12
+    assert min(sizes["train"], sizes["val"], sizes["test"]) >= 1
+    groups = synthetic_module.eval_dataset.groups
+    sides = {}
+    for part in ("train", "val", "test"):
+        for index in synthetic_module.indices[part]:
+            sides.setdefault(groups[index], set()).add(part)
+    assert all(len(s) == 1 for s in sides.values())
+    assert synthetic_module.in_channels == 4
+    assert synthetic_module.train_dataset.augment and not synthetic_module.eval_dataset.augment
+
+
+def test_loaders_collate_and_augment_only_train(synthetic_module: GraspDataModule) -> None:
+    module = synthetic_module
+    n_test = len(module.indices["test"])
+    batch = next(iter(module.test_dataloader()))
+    assert batch["image"].shape == (min(4, n_test), 4, 96, 96) and batch["q"].shape == (min(4, n_test), 1, 96, 96)
+    assert isinstance(batch["polygons"], list) and len(batch["polygons"]) == min(4, n_test)
+    assert batch["index"].tolist() == module.indices["test"][:4]
+    eval_item = module.eval_dataset[batch["index"][0].item()]
     torch.testing.assert_close(batch["image"][0], eval_item["image"])  # eval: fixed transform
-    train_batch = next(iter(cornell_module.train_dataloader()))
+    train_batch = next(iter(module.train_dataloader()))
+    assert train_batch["image"].shape == (4, 4, 96, 96)
     index = train_batch["index"][0].item()
-    assert index in cornell_module.indices["train"]
-    assert not torch.equal(train_batch["image"][0], cornell_module.eval_dataset[index]["image"])
-    again = next(iter(cornell_module.train_dataloader()))  # same seed, same epoch → same batch
+    assert index in module.indices["train"]
+    assert not torch.equal(train_batch["image"][0], module.eval_dataset[index]["image"])
+    again = next(iter(module.train_dataloader()))  # same seed, same epoch → same batch
     torch.testing.assert_close(again["image"], train_batch["image"])
-    assert cornell_module.loader("val").sampler.indices == cornell_module.indices["val"]
+    assert module.loader("val").sampler.indices == module.indices["val"]
 
 
 def test_collate_keeps_polygons_per_image() -> None:
@@ -115,11 +148,12 @@ def test_collate_keeps_polygons_per_image() -> None:
     assert [p.shape[0] for p in batch["polygons"]] == [0, 3] and batch["index"].dtype == torch.int64
 
 
-def test_workers_give_the_same_augmented_batches(data_root: Path) -> None:
+def test_workers_give_the_same_augmented_batches(synthetic_root: Path) -> None:
     make = functools.partial(
         GraspDataModule,
         functools.partial(JacquardDataset, depth="perfect"),
-        root=data_root / "jacquard",
+        root=synthetic_root / "train",
+        output_size=96,
         modality="d",
         split="image",
         batch_size=3,
@@ -136,7 +170,7 @@ def test_workers_give_the_same_augmented_batches(data_root: Path) -> None:
     assert np.array_equal(a["index"].numpy(), b["index"].numpy())
 
 
-def test_trainer_sets_the_epoch_so_augmentation_changes(data_root: Path, tmp_path: Path) -> None:
+def test_trainer_sets_the_epoch_so_augmentation_changes(synthetic_root: Path, tmp_path: Path) -> None:
     import lightning as L
 
     class Recorder(L.LightningModule):
@@ -154,7 +188,8 @@ def test_trainer_sets_the_epoch_so_augmentation_changes(data_root: Path, tmp_pat
 
     module = GraspDataModule(
         functools.partial(JacquardDataset),
-        root=data_root / "jacquard",
+        root=synthetic_root / "train",
+        output_size=96,
         modality="d",
         batch_size=2,
         cache="memory",
@@ -181,7 +216,33 @@ def test_trainer_sets_the_epoch_so_augmentation_changes(data_root: Path, tmp_pat
     assert idx1 == [i for _, i in list(expected)[:2]]
 
 
-def test_separate_test_root_replaces_the_held_out_fold(data_root: Path, tmp_path: Path) -> None:
+def test_separate_test_root_replaces_the_held_out_fold(synthetic_root: Path) -> None:
+    train_root, test_root = synthetic_root / "train", synthetic_root / "test"
+    module = GraspDataModule(
+        JacquardDataset,
+        root=train_root,
+        test_root=test_root,
+        split="object",
+        modality="d",
+        output_size=96,
+        batch_size=2,
+        cache=None,
+        seed=0,
+    )
+    sizes = module.split_sizes()
+    assert sizes["train"] + sizes["val"] == sizes["all"] == len(JacquardDataset(train_root, modality="d")) == 12
+    assert sizes["test"] == len(JacquardDataset(test_root, modality="d")) == 6
+    loader = module.test_dataloader()
+    assert loader.dataset.root == test_root
+    batch = next(iter(loader))
+    test_scenes = sorted(p.name for p in test_root.iterdir())
+    assert sorted(set(loader.dataset.groups)) == test_scenes and batch["index"].tolist() == [0, 1]
+    assert not set(module.eval_dataset.groups) & set(loader.dataset.groups)
+    assert len(module.loader("test").sampler.indices) == 6
+
+
+def test_separate_test_root_on_real_jacquard_scenes(data_root: Path, tmp_path: Path) -> None:
+    """The same on the real Jacquard files, whose scenes hold several images each (one group a scene)."""
     import shutil
 
     scenes = sorted(p for p in (data_root / "jacquard").iterdir() if p.is_dir())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-import sys
+import re
 from pathlib import Path
 
 import matplotlib.image
@@ -18,15 +18,11 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 import effgrasp.config  # noqa: F401  (registers the ``channels`` resolver)
-from effgrasp.config import count_parameters
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from experiments import paper  # noqa: E402
-from experiments.model_size import measure  # noqa: E402
-from experiments.plot_scale_factor import plot_scale_factor  # noqa: E402
-from experiments.tables import build_table, find_jobs, main, varying_keys  # noqa: E402
+from effgrasp.models.blocks import count_parameters
+from experiments import paper
+from experiments.model_size import measure
+from experiments.plot_scale_factor import plot_scale_factor
+from experiments.tables import build_table, find_jobs, main, varying_keys
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "sweeps"
 TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "trainer.max_epochs=1",
@@ -100,10 +96,62 @@ def test_every_swept_setting_instantiates(experiment):
             assert cfg.latency.repeats > 0 and count_parameters(net) > 0
 
 
-def test_ablation_columns_are_the_papers_settings():
-    """The four columns of the paper's settings table, read from its check marks."""
-    assert paper.ABLATION == {(False, True, True): 97.8, (True, False, True): 94.4,
-                              (True, True, False): 96.6, (True, True, True): 98.9}
+SEED_PAPER = Path(__file__).resolve().parents[2] / "shared" / "seed" / "000_117e1e704e5f8e6b.txt"
+
+
+def _table_rows(tex: str, caption: str) -> list[list[str]]:
+    """The body rows of the LaTeX table whose caption contains ``caption``: cells with ``\\textbf{}``,
+    ``\\checkmark`` (-> "x") and ``$`` markup removed."""
+    start = tex.index("\n", tex.index("\\begin{tabular}", tex.index(caption)))  # after the column spec
+    body = tex[start : tex.index("\\end{tabular}", start)]
+    rows = []
+    for line in body.split("\\\\"):
+        line = line.replace("\\hline", "").strip()
+        if "&" not in line:
+            continue
+        cells = [re.sub(r"\\textbf\{([^}]*)\}", r"\1", c).replace("\\checkmark", "x").replace("$", "").replace("\\%", "%").strip()
+                 for c in line.split("&")]
+        rows.append(cells)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def seed_paper() -> str:
+    if not SEED_PAPER.is_file():
+        pytest.skip(f"the seed paper's source is not at {SEED_PAPER} (it lives in ../shared/seed)")
+    return SEED_PAPER.read_text()
+
+
+def test_cornell_and_jacquard_figures_are_the_papers(seed_paper):
+    rows = _table_rows(seed_paper, "Different Methods on Cornell")
+    ours = {row[1]: row for row in rows if "Efficient Grasping" in row[1]}
+    for modality, name in (("d", "D"), ("rgb", "RGB"), ("rgbd", "RGB-D")):
+        row = ours[f"Efficient Grasping-{name}"]
+        assert paper.CORNELL[("image", modality)] == float(row[3])
+        assert paper.CORNELL[("object", modality)] == float(row[4])
+    rows = _table_rows(seed_paper, "Different Methods on Jacquard")
+    ours = {row[1].strip(): float(row[2]) for row in rows if "Efficient Grasping" in row[1]}
+    assert paper.JACQUARD == {"d": ours["Efficient Grasping-D"], "rgb": ours["Efficient Grasping-RGB"],
+                              "rgbd": ours["Efficient Grasping-RGB-D"]}
+
+
+def test_ablation_columns_are_the_papers_settings(seed_paper):
+    """The settings table, read column by column from its check marks."""
+    rows = {row[0].strip(): row[1:] for row in _table_rows(seed_paper, "different network Settings")}
+    parsed = {
+        (g == "x", r == "x", m == "x"): float(acc)
+        for g, r, m, acc in zip(rows["+ GGR"], rows["+ RFBM"], rows["+ MDAFN"], rows["Acurracy (%)"], strict=True)
+    }
+    assert paper.ABLATION == parsed
+
+
+def test_scale_factor_and_model_size_are_the_papers(seed_paper):
+    best_t, best_acc = paper.SCALE_FACTOR_BEST
+    assert re.search(rf"T = {best_t}\s*\$ , the model in object-wise split .* accuracy of {best_acc}", seed_paper)
+    assert "{" + ",".join(map(str, paper.SCALE_FACTOR_VALUES)) + "}" in seed_paper.replace("\\right\\}", "}")
+    rows = {row[0].split("~")[0].strip(): row[1:] for row in _table_rows(seed_paper, "Network size comparison")}
+    assert rows["Ours"] == [paper.MODEL_SIZE["effgrasp"][0].replace("M", "million"), paper.MODEL_SIZE["effgrasp"][1].replace(" ", "")]
+    assert rows["Morrison"] == [paper.MODEL_SIZE["ggcnn2"][0], paper.MODEL_SIZE["ggcnn2"][1].replace(" ", "")]
 
 
 @pytest.mark.parametrize("launcher,target", [
@@ -186,7 +234,11 @@ def test_model_size_measures_and_tabulates(tmp_path):
             "experiment=model_size", "model=ggcnn2", "data.output_size=32", "latency.warmup=1",
             "latency.repeats=3", f"paths.output_dir={tmp_path / 'model_size' / '0'}"])
     metrics = measure(cfg)
-    assert metrics["params"] == count_parameters(instantiate(cfg.model))
+    # GG-CNN2's published layer table, RGB-D input (weights + biases): conv 11x11 4->16, 3 x 5x5 16->16,
+    # 5x5 16->32, 5x5 32->32, transposed 3x3 32->16 and 16->16, four 1x1 heads 16->1
+    table = (4 * 16 * 121 + 16) + 3 * (16 * 16 * 25 + 16) + (16 * 32 * 25 + 32) + (32 * 32 * 25 + 32) \
+        + (32 * 16 * 9 + 16) + (16 * 16 * 9 + 16) + 4 * (16 + 1)
+    assert metrics["params"] == table
     assert metrics["latency_ms"] > 0 and metrics["latency"]["input_shape"] == [1, 4, 32, 32]
     saved = json.loads((tmp_path / "model_size" / "0" / "metrics.json").read_text())
     assert saved["params"] == metrics["params"]

@@ -5,6 +5,9 @@ Determinism of the CPU runs compared here: ``trainer=cpu`` sets ``deterministic:
 ``data.num_workers=0``; the shuffle order is seeded by ``(seed, epoch)`` (`EpochSampler`) and every
 augmentation by ``(seed, epoch, index)`` (the dataset's sample transform), so an epoch replayed after a
 resume sees the same samples in the same order with the same augmentation. The nets used have no dropout.
+
+The processes run on generated scenes (`synthetic_root`): 12 train-family scenes (split into train and val)
+and 6 scenes of unseen objects (``data.test_root``, the test part).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,8 +29,13 @@ from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
 from effgrasp.data.datamodule import DistributedEpochSampler, EpochSampler
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = ["data=cornell", "model=effgrasp_lite", "data.output_size=96", "data.batch_size=4",
+TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "data.batch_size=4",
         "~callbacks.progress_bar", "trainer.enable_model_summary=false", "logger=csv", "seed=3"]
+
+
+def scenes(root: Path) -> list[str]:
+    """Overrides that point ``data=synthetic`` at the generated train scenes and the unseen test scenes."""
+    return [f"data.root={root / 'train'}", f"data.test_root={root / 'test'}"]
 
 
 def cli(args: list[str], cwd: Path) -> list[str]:
@@ -84,13 +93,19 @@ def test_distributed_epoch_sampler_covers_every_key_once(n):
 
 
 @pytest.mark.slow
-def test_sigkill_and_resume_matches_an_uninterrupted_run(data_root, tmp_path):
+def test_sigkill_and_resume_matches_an_uninterrupted_run(synthetic_root, tmp_path):
     """SIGKILL after ≥ 1 finished epoch at a random moment, resume with ``ckpt_path=last``: same weights and
     the same val / test figures as a run that was never interrupted.
 
     With ``conf/callbacks/default.yaml`` as it is: ``last.ckpt`` must be rewritten after every epoch.
     """
-    args = [*TINY, f"data.root={data_root / 'cornell'}", "trainer.max_epochs=4", "++trainer.limit_train_batches=5",
+    # a copy of the scenes with one dirty label line (NaN), which the reader must skip and count
+    data = tmp_path / "data"
+    shutil.copytree(synthetic_root, data)
+    dirty = sorted((data / "train").glob("*/*_grasps.txt"))[3]
+    dirty.write_text(dirty.read_text() + "nan;10;0;20;10\n")
+    # 10 train scenes at batch size 2: 5 steps an epoch
+    args = [*TINY, *scenes(data), "data.batch_size=2", "trainer.max_epochs=4", "++trainer.limit_train_batches=5",
             "++trainer.limit_val_batches=1", "++trainer.limit_test_batches=1"]
 
     reference_dir, killed_dir = tmp_path / "reference", tmp_path / "killed"
@@ -135,15 +150,15 @@ def test_sigkill_and_resume_matches_an_uninterrupted_run(data_root, tmp_path):
     for key in ref_weights:
         assert torch.allclose(ref_weights[key], got_weights[key], rtol=1e-5, atol=1e-6), key
     assert torch.load(last, weights_only=True)["global_step"] == 4 * 5
-    assert "rectangles dropped (NaN vertex)" in (killed_dir / "train.log").read_text()  # pcd0132: a counted skip
+    assert "1 grasps dropped (NaN)" in (killed_dir / "train.log").read_text()  # the dirty line: a counted skip
 
 
 @pytest.mark.slow
-def test_multirun_goes_on_after_a_failing_job(data_root, tmp_path):
+def test_multirun_goes_on_after_a_failing_job(synthetic_root, tmp_path):
     """``-m data.output_size=30,64``: job 0 fails its config check, job 1 still trains; job 0's metrics.json
     records the failure."""
     sweep = tmp_path / "sweep"
-    result = run_train(["-m", *TINY, f"data.root={data_root / 'cornell'}", "trainer.max_epochs=1",
+    result = run_train(["-m", *TINY, *scenes(synthetic_root), "trainer.max_epochs=1",
                         "++trainer.limit_train_batches=1", "++trainer.limit_val_batches=1",
                         "++trainer.limit_test_batches=1", "data.output_size=30,64", f"hydra.sweep.dir={sweep}"],
                        tmp_path)
@@ -168,24 +183,27 @@ def test_multirun_goes_on_after_a_failing_job(data_root, tmp_path):
 
 
 @pytest.mark.slow
-def test_ddp_two_cpu_processes_match_one_process(data_root, tmp_path):
+def test_ddp_two_cpu_processes_match_one_process(synthetic_root, tmp_path):
     """DDP (gloo, 2 CPU processes) validates the val part exactly as one process does on the same weights:
-    the metric's states are sum-reduced and `DistributedEpochSampler` gives every val sample to exactly one
-    rank, also when the part (9 samples) does not divide by the number of processes."""
+    the metric's and the losses' states are sum-reduced (`GraspSuccessRate`, `torchmetrics.MeanMetric`
+    weighted by batch size) and `DistributedEpochSampler` gives every val sample to exactly one rank, also
+    when the part (5 samples) does not divide by the number of processes."""
     run_dir = tmp_path / "ddp"
-    # a lenient metric (any overlap, any angle) so that an untrained net scores above 0 and acc is compared
-    common = [f"data.root={data_root / 'cornell'}", "data.val_fraction=0.225", "module.threshold=-10",
-              "module.iou_threshold=0.0", "module.angle_threshold_deg=90"]
+    # A lenient metric (any angle, IoU > 0.002) so that acc is in (0, 1) and its comparison says something:
+    # the net is barely trained, its rectangles are slivers (IoU > 0: 5/5 correct, IoU > 0.01: 0/5).
+    common = [*scenes(synthetic_root), "data.val_fraction=0.4", "module.threshold=-10",
+              "module.iou_threshold=0.002", "module.angle_threshold_deg=90"]
     result = run_train([*TINY, *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
                         "trainer.sync_batchnorm=false",
                         "trainer.max_epochs=1", "++trainer.limit_train_batches=2", "++trainer.limit_test_batches=1",
                         f"hydra.run.dir={run_dir}"], tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     ddp = json.loads((run_dir / "metrics.json").read_text())
-    # 9 val samples: ranks take 5 and 4 (Lightning's own wrapper would pad rank 1 with a repeated sample)
-    assert ddp["n"]["val"] == 9
+    # 5 val samples (ceil(0.4 · 12)): ranks take 3 and 2 (Lightning's own wrapper would pad rank 1 with a
+    # repeated sample), in batches of 3 and 2 where one process has batches of 4 and 1
+    assert ddp["n"]["val"] == 5
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    single = subprocess.run([sys.executable, "-m", "effgrasp.eval", "data=cornell", *common[:1],
+    single = subprocess.run([sys.executable, "-m", "effgrasp.eval", "data=synthetic", *common[:2],
                              f"ckpt_path={ddp['checkpoint']}", "split=val", "data.batch_size=4",
                              "trainer.enable_progress_bar=false", f"hydra.run.dir={tmp_path / 'single'}"],
                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
@@ -194,8 +212,6 @@ def test_ddp_two_cpu_processes_match_one_process(data_root, tmp_path):
     assert one["n"]["val"] == ddp["n"]["val"]
     assert one["val"]["acc"] == pytest.approx(ddp["val"]["acc"], abs=1e-6)
     assert one["val"]["acc_topk"] == pytest.approx(ddp["val"]["acc_topk"], abs=1e-6)
-    # Not compared: val/loss. Lightning's ``self.log(..., sync_dist=True)`` epoch mean is not the sample-weighted
-    # mean when the ranks hold different numbers of samples (measured here: 9/8 of the one-process mean with
-    # 5 + 4 samples); sum/count states (a torchmetrics MeanMetric) in effgrasp.module would make it exact.
-    # The sum-reduced accuracy above is exact.
-    assert 0 < ddp["val"]["acc_topk"] < 1 or 0 < ddp["val"]["acc"] < 1, "vacuous: choose a more lenient metric"
+    # the sample-weighted mean: unequal ranks (3 + 2) give the 1-process figure, not the mean of rank means
+    assert one["val"]["loss"] == pytest.approx(ddp["val"]["loss"], rel=1e-5)
+    assert 0 < ddp["val"]["acc_topk"] < 1 or 0 < ddp["val"]["acc"] < 1, "vacuous: choose another metric threshold"

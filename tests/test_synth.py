@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -72,7 +71,6 @@ def test_five_scenes_jacquard_format(five_scenes: list[Path]) -> None:
             assert key in scene["camera"]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("effgrasp.data.jacquard") is None, reason="no JacquardDataset")
 def test_five_scenes_read_by_jacquard_dataset(five_scenes: list[Path]) -> None:
     from effgrasp.data.jacquard import JacquardDataset
 
@@ -211,7 +209,9 @@ def test_egl_renderer_matches_tiny_renderer(tmp_path: Path) -> None:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         (directory,) = generate_scenes(tmp_path, 1, seed=4, renderer="egl", progress=False)
-    fell_back = any("EGL" in str(w.message) for w in caught)
+    if any("EGL" in str(w.message) for w in caught):
+        pytest.skip("EGL rendering is not available here: the scene fell back to TinyRenderer, and comparing "
+                    "TinyRenderer with itself would prove nothing")
     scene = load_scene(directory)
     client, _ = connect("tiny")
     try:
@@ -221,5 +221,25 @@ def test_egl_renderer_matches_tiny_renderer(tmp_path: Path) -> None:
         pybullet.disconnect(client)
     saved = tifffile.imread(str(directory / f"0_{directory.name}_perfect_depth.tiff"))
     mask = cv2.imread(str(directory / f"0_{directory.name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
-    assert (np.abs(saved - depth) < 0.002).mean() > 0.99, f"fell back: {fell_back}"
+    assert (np.abs(saved - depth) < 0.002).mean() > 0.99
     assert (mask == (segmentation > 0)).mean() > 0.99
+
+
+def test_default_out_is_where_data_synthetic_reads() -> None:
+    """``effgrasp-synth objects=train|test`` writes by default where ``data=synthetic`` reads (issue 12)."""
+    from compose import compose_config
+    from omegaconf import OmegaConf
+
+    data = compose_config("train", ["data=synthetic"]).data
+    for objects, key in (("train", "root"), ("test", "test_root")):
+        synth_cfg = compose_config("synth", [f"objects={objects}"])
+        assert OmegaConf.select(synth_cfg, "out") == OmegaConf.select(data, key)
+
+
+def test_read_grasps_uses_the_jacquard_reader(tmp_path: Path) -> None:
+    from effgrasp.synth import read_grasps
+
+    grasps = np.array([[10.5, 20.25, 0.3, 40.0, 15.0], [100.0, 5.0, -1.2, 33.0, 7.5]])
+    path = tmp_path / "0_x_grasps.txt"
+    path.write_text(jacquard_lines(grasps) + "nan;1;2;3;4\n")
+    assert np.allclose(read_grasps(path), grasps, atol=1e-4)  # the NaN line is dropped, as the reader does

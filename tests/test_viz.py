@@ -71,14 +71,18 @@ def test_draw_grasps_first_is_thicker_and_output_is_bgr():
     assert len(rows_best) >= 2 and len(rows_second) == 1
 
 
-def test_draw_grasps_matches_predict_module():
-    """The lead switches effgrasp.predict to these functions: the pixels must be the same."""
-    from effgrasp import predict
-
-    rng = np.random.default_rng(0)
-    image = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
-    records = [record(80, 60, 33.0, 50, 20), record(40, 30, -70.0, 30, 12), record(150, 110, 10.0, 60, 30)]
-    assert np.array_equal(draw_grasps(image, records), predict.draw_grasps(image, records))
+def test_draw_grasps_pixels_follow_the_angle_convention():
+    """A grasp at +90° (opening toward image up) draws its opening edges vertical and its jaws horizontal;
+    one at 0° the other way round (checked on pixel columns / rows of the canvas, not against a copy)."""
+    image = np.zeros((120, 160, 3), dtype=np.uint8)
+    vertical = draw_grasps(image, [record(80, 60, 90.0, 60, 20)])
+    horizontal = draw_grasps(image, [record(80, 60, 0.0, 60, 20)])
+    green = np.all(vertical == GREEN_BGR, axis=2)
+    ys, xs = np.nonzero(green)
+    assert ys.max() - ys.min() > 40 and xs.max() - xs.min() < 30  # opening runs along y
+    green = np.all(horizontal == GREEN_BGR, axis=2)
+    ys, xs = np.nonzero(green)
+    assert xs.max() - xs.min() > 40 and ys.max() - ys.min() < 30  # opening runs along x
 
 
 def test_draw_polygons_outlines_only():

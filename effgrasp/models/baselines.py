@@ -64,6 +64,10 @@ class GGCNN2(nn.Module):
         self.heads = nn.Conv2d(16, 4, 1)  # the four 1×1 heads as one conv (see ``split_heads``)
         _xavier_init(self)
 
+    def encoder(self) -> list[nn.Module]:
+        """The encoder (``freeze=encoder``, `effgrasp.finetune`): the layers up to the dilated convs."""
+        return list(self.features[:14])
+
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x: (B, in_channels, H, W), H and W divisible by 4 -> dict of four (B, 1, H, W) maps."""
         check_divisible_by_4(x)
@@ -122,6 +126,10 @@ class GRConvNet(nn.Module):
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.heads = nn.Conv2d(c, 4, 2)  # the four 2×2 heads as one conv (see ``split_heads``)
         _xavier_init(self)
+
+    def encoder(self) -> list[nn.Module]:
+        """The encoder (``freeze=encoder``, `effgrasp.finetune`): the three down convs and the residual blocks."""
+        return [self.conv1, self.bn1, self.conv2, self.bn2, self.conv3, self.bn3, self.residuals]
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x: (B, in_channels, H, W), H and W divisible by 4 -> dict of four (B, 1, H, W) maps."""

@@ -10,9 +10,11 @@ import torch
 from torch import nn
 
 
-def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
-    """Number of scalar parameters of ``model`` (all of them, or only those with ``requires_grad``)."""
-    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+def count_parameters(model: nn.Module) -> int:
+    """Number of scalar parameters of ``model``, all of them (frozen ones included; buffers such as the
+    BatchNorm statistics excluded): the figure the paper's tables give and ``metrics.json`` stores as
+    ``params``. The one parameter counter of the package."""
+    return sum(p.numel() for p in model.parameters())
 
 
 def scale_channels(channels: int, width: float, divisor: int = 8) -> int:

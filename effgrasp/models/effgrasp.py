@@ -127,6 +127,11 @@ class EffGraspNet(nn.Module):
                 nn.init.zeros_(m.bias)
         nn.init.normal_(self.heads.weight, std=1e-2)
 
+    def encoder(self) -> list[nn.Module]:
+        """The encoder (what ``freeze=encoder`` fixes, `effgrasp.finetune`): down-sampling blocks, convs,
+        residual blocks and the RFBM, i.e. everything before the attention fusion decoder."""
+        return [self.down1, self.down2, self.convs, self.residuals, self.rfbm]
+
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """x: (B, in_channels, H, W), H and W divisible by 4 -> dict of four (B, 1, H, W) maps."""
         check_divisible_by_4(x)

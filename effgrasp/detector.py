@@ -1,0 +1,556 @@
+"""The Python detector API: grasps from RGB / depth arrays, in pixels and, with intrinsics, in metres.
+
+    from effgrasp.detector import GraspDetector
+
+    detector = GraspDetector.from_checkpoint("weights/effgrasp_lite.ckpt")
+    grasps = detector.detect(rgb=rgb, depth=depth_mm, depth_scale=0.001,
+                             intrinsics={"fx": 615.0, "fy": 615.0, "cx": 319.5, "cy": 239.5})
+    best = grasps[0]   # best.position_m (x, y, z) metres, best.yaw radians, best.opening_m metres
+
+Pipeline of one frame (what `effgrasp-predict` runs too):
+
+1. inputs: ``rgb`` ``(H, W, 3)`` uint8 RGB (uint16, grey and RGBA accepted), ``depth`` ``(H, W)`` in any
+   numeric dtype, times ``depth_scale`` = metres (uint16 millimetres from a driver: ``depth_scale=0.001``);
+   holes (0, NaN, inf) are inpainted for the network and ignored for the metric fields.
+2. the eval transform of training (`effgrasp.data.transforms.SampleTransform`, ``augment=False``): a centre
+   square crop resized to the network input ``S × S``. Its side is ``crop_size`` when given, else, with
+   ``rescale="auto"``, intrinsics, depth and a checkpoint that records its training pixel scale, the side
+   at which objects on the table appear at the training scale (see `scale_aware_crop`), else the shorter
+   image side.
+3. the network, once prepared with `effgrasp.precision.prepare_net`, run by `effgrasp.precision.run_net`
+   (channels_last, this hardware's default precision; ``precision=`` overrides), fp32 maps out.
+4. `effgrasp.representation.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
+5. with ``intrinsics`` and ``depth``: the metric fields (`metric_grasp`).
+
+Conventions (DESIGN.md, "Precision, weights and the camera frame"):
+
+- pixels: ``(cx, cy)`` with pixel centres at integer coordinates (the same convention as OpenCV's K and
+  the principal point ``(W - 1) / 2`` of an ideal camera); ``angle`` radians in [-π/2, π/2) from the image
+  x-axis toward image *up* (counter-clockwise as seen), modulo π.
+- camera frame (OpenCV): x right, y down, z out of the lens (forward); metres. ``position_m`` is the
+  back-projected grasp centre ``((u - cx) Z / fx, (v - cy) Z / fy, Z)``, ``Z`` the median of the valid
+  depths in a ``(2 r + 1)²`` window around the centre (``depth_window`` = r pixels, default 3).
+- ``yaw``: the right-handed rotation about +z of the opening direction from the camera x-axis, in
+  [-π/2, π/2): ``yaw = -angle`` (mod π). The opening direction is ``(cos yaw, sin yaw, 0)`` in the camera frame.
+- ``opening_m`` / ``jaw_m``: the pixel lengths back-projected at ``Z`` along their own image directions
+  (``length · Z · sqrt((cos a / fx)² + (sin a / fy)²)``).
+- ``approach``: ``(0, 0, 1)``, the camera's +z: these are top-down planar grasps along the optical axis.
+
+Intrinsics: a dict (or any object with attributes) ``fx, fy, cx, cy`` in pixels of the image passed, a
+3×3 K matrix (``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``), a sequence ``(fx, fy, cx, cy)``, or a camera
+file (`load_camera_file`). Bad input raises `effgrasp.errors.InputError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from effgrasp.data.files import inpaint_depth
+from effgrasp.data.sample import network_input
+from effgrasp.data.transforms import SampleTransform
+from effgrasp.errors import InputError
+from effgrasp.precision import prepare_net, run_net
+from effgrasp.representation import decode
+
+log = logging.getLogger("effgrasp.detector")
+
+RESCALE_MODES = ("auto", "off")
+# Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
+MAX_PLAUSIBLE_DEPTH_M = 20.0
+MIN_PLAUSIBLE_DEPTH_M = 0.02
+APPROACH = (0.0, 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------- camera
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels of the image they belong to (pixel centres at integer coordinates)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the usual name of the matrix
+        """The (3, 3) float64 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def parse_intrinsics(value: Any, what: str = "intrinsics") -> Intrinsics:
+    """`Intrinsics` from a dict / object with ``fx, fy, cx, cy``, a dict with ``K`` or ``camera``, a 3×3 K,
+    or a sequence ``(fx, fy, cx, cy)``.
+
+    Raises `InputError`: a K that is not 3×3 (or not ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``), a missing
+    key, a non-finite value, or a focal length ≤ 0.
+    """
+    if isinstance(value, Intrinsics):
+        fx, fy, cx, cy = value.fx, value.fy, value.cx, value.cy
+    elif isinstance(value, Mapping):
+        if "camera" in value and isinstance(value["camera"], Mapping):
+            return parse_intrinsics(value["camera"], what)
+        if "K" in value or "k" in value:
+            return parse_intrinsics(value.get("K", value.get("k")), what)
+        missing = [key for key in ("fx", "fy", "cx", "cy") if key not in value]
+        if missing:
+            raise InputError(f"{what}: missing {', '.join(missing)}; give fx, fy, cx, cy (pixels) or a 3x3 K")
+        fx, fy, cx, cy = (value[key] for key in ("fx", "fy", "cx", "cy"))
+    elif all(hasattr(value, key) for key in ("fx", "fy", "cx", "cy")):
+        fx, fy, cx, cy = (getattr(value, key) for key in ("fx", "fy", "cx", "cy"))
+    else:
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{what}: {value!r} is neither fx, fy, cx, cy nor a 3x3 K matrix") from err
+        if array.shape == (4,):
+            fx, fy, cx, cy = array.tolist()
+        elif array.shape != (3, 3):
+            raise InputError(f"{what}: K matrix has shape {array.shape}; expected 3x3 "
+                             "[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+        else:
+            if not np.allclose(array[2], [0.0, 0.0, 1.0]) or abs(array[1, 0]) > 1e-9:
+                raise InputError(f"{what}: K's last row must be [0, 0, 1] and K[1][0] must be 0; got {array.tolist()}")
+            fx, fy, cx, cy = array[0, 0], array[1, 1], array[0, 2], array[1, 2]
+    try:
+        fx, fy, cx, cy = (float(v) for v in (fx, fy, cx, cy))
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{what}: fx, fy, cx, cy must be numbers; got {(fx, fy, cx, cy)!r}") from err
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)):
+        raise InputError(f"{what}: fx, fy, cx, cy must be finite; got {(fx, fy, cx, cy)}")
+    if fx <= 0 or fy <= 0:
+        raise InputError(f"{what}: focal length must be positive (pixels); got fx={fx:g}, fy={fy:g}")
+    return Intrinsics(fx, fy, cx, cy)
+
+
+def load_camera_file(path: str | Path) -> tuple[Intrinsics, dict[str, Any]]:
+    """Intrinsics (and the file's other keys) from a camera file, YAML or JSON.
+
+    Format: ``fx, fy, cx, cy`` (pixels) at the top level, or ``K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``,
+    or either under a ``camera:`` key (so a synthetic scene's ``scene.json`` works as it is); optional
+    ``depth_scale`` (metres per stored depth unit). Returns ``(intrinsics, everything in the file)``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: camera file not found")
+    text = path.read_text()
+    try:
+        if path.suffix.lower() == ".json":
+            record = json.loads(text)
+        else:
+            import yaml
+
+            record = yaml.safe_load(text)
+    except Exception as err:  # noqa: BLE001 - any parse error is a bad file
+        raise InputError(f"{path}: camera file cannot be parsed ({type(err).__name__}: {err})") from err
+    if not isinstance(record, Mapping):
+        raise InputError(f"{path}: camera file must hold a mapping with fx, fy, cx, cy or K")
+    return parse_intrinsics(record, str(path)), dict(record)
+
+
+def back_project(u: float, v: float, z: float, intrinsics: Intrinsics) -> tuple[float, float, float]:
+    """The camera-frame point (metres, OpenCV frame) of pixel ``(u, v)`` at depth ``z`` metres."""
+    return ((u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, float(z))
+
+
+def window_depth(depth: np.ndarray, u: float, v: float, radius: int = 3) -> float | None:
+    """Median of the valid depths (finite, > 0) of ``depth`` in the ``(2 radius + 1)²`` window at ``(u, v)``.
+
+    ``depth``: ``(H, W)`` metres with holes as 0 / NaN / inf. Returns None when the window holds no valid
+    depth (or lies outside the image).
+    """
+    height, width = depth.shape
+    col, row = int(round(u)), int(round(v))
+    patch = depth[max(row - radius, 0):min(row + radius + 1, height), max(col - radius, 0):min(col + radius + 1, width)]
+    valid = patch[np.isfinite(patch) & (patch > 0)]
+    return float(np.median(valid)) if valid.size else None
+
+
+def wrap_half_pi(angle: float) -> float:
+    """``angle`` wrapped into [-π/2, π/2) (a grasp's angle is defined modulo π)."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+# ----------------------------------------------------------------------------------------------- grasps
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One grasp; pixel fields always, metric fields when depth and intrinsics were given (else None).
+
+    Attributes:
+        cx, cy: centre in pixels of the input image.
+        angle: radians in [-π/2, π/2), from the image x-axis toward image up (counter-clockwise as seen).
+        length_px: the opening (distance between the fingers), pixels.
+        jaw_px: the finger width, pixels.
+        score: the network's (smoothed) quality q at the centre.
+        position_m: ``(x, y, z)`` of the centre in the camera frame (OpenCV: x right, y down, z forward), m.
+        yaw: rotation about the camera's +z of the opening direction from the camera x-axis, radians in
+            [-π/2, π/2); ``yaw = -angle`` (mod π).
+        opening_m, jaw_m: ``length_px`` / ``jaw_px`` back-projected at the centre's depth, metres.
+        approach: unit vector (camera frame) along which the gripper moves in: ``(0, 0, 1)``.
+    """
+
+    cx: float
+    cy: float
+    angle: float
+    length_px: float
+    jaw_px: float
+    score: float
+    position_m: tuple[float, float, float] | None = None
+    yaw: float | None = None
+    opening_m: float | None = None
+    jaw_m: float | None = None
+    approach: tuple[float, float, float] | None = None
+
+    def to_record(self) -> dict[str, Any]:
+        """The JSON record `effgrasp-predict` writes: ``cx, cy, angle_deg, length_px, jaw_px, score`` and,
+        when known, ``position_m, yaw_deg, opening_m, jaw_m, approach``."""
+        record: dict[str, Any] = {"cx": self.cx, "cy": self.cy, "angle_deg": math.degrees(self.angle),
+                                  "length_px": self.length_px, "jaw_px": self.jaw_px, "score": self.score}
+        if self.position_m is not None:
+            record.update(position_m=list(self.position_m), yaw_deg=math.degrees(self.yaw),
+                          opening_m=self.opening_m, jaw_m=self.jaw_m, approach=list(self.approach))
+        return record
+
+    def as_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (radians, tuples)."""
+        return asdict(self)
+
+
+def metric_grasp(grasp: Grasp, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3,
+                 what: str = "depth") -> Grasp:
+    """``grasp`` with its metric fields filled in from ``depth`` (``(H, W)`` metres, holes 0/NaN) and
+    ``intrinsics`` (see the module doc for the formulas).
+
+    Raises `InputError` when the depth window at the grasp centre holds no valid depth.
+    """
+    z = window_depth(depth, grasp.cx, grasp.cy, radius)
+    if z is None:
+        raise InputError(f"{what}: no valid depth (all holes) within {radius} px of the grasp at "
+                         f"({grasp.cx:.1f}, {grasp.cy:.1f}); fill the holes or raise depth_window")
+    position = back_project(grasp.cx, grasp.cy, z, intrinsics)
+    c, s = math.cos(grasp.angle), math.sin(grasp.angle)
+    # Opening direction in the image (x right, y down) is (c, -s); the jaw direction (s, c).
+    opening = grasp.length_px * z * math.hypot(c / intrinsics.fx, s / intrinsics.fy)
+    jaw = grasp.jaw_px * z * math.hypot(s / intrinsics.fx, c / intrinsics.fy)
+    return Grasp(grasp.cx, grasp.cy, grasp.angle, grasp.length_px, grasp.jaw_px, grasp.score,
+                 position_m=position, yaw=wrap_half_pi(-grasp.angle), opening_m=opening, jaw_m=jaw,
+                 approach=APPROACH)
+
+
+# ----------------------------------------------------------------------------------------------- inputs
+
+
+def as_rgb(rgb: Any, what: str = "rgb") -> np.ndarray:
+    """An RGB array as ``(H, W, 3)`` uint8 (uint16 divided by 257; grey replicated; alpha dropped).
+
+    Channel order is taken as given (RGB); for OpenCV's BGR arrays pass ``bgr[..., ::-1]``.
+    """
+    image = np.asarray(rgb)
+    if image.dtype == np.uint16:
+        image = (image / 257.0).round().astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise InputError(f"{what}: RGB image of dtype {image.dtype}; expected 8- or 16-bit")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    elif image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise InputError(f"{what}: RGB image has shape {image.shape}; expected (H, W, 3)")
+    return np.ascontiguousarray(image[..., :3])
+
+
+def as_depth(depth: Any, depth_scale: float = 1.0, what: str = "depth") -> np.ndarray:
+    """A depth array times ``depth_scale`` as ``(H, W)`` float32 metres, holes (0, NaN, inf) kept as NaN.
+
+    Refuses (with `InputError`): 8-bit or non-numeric data, a non-(H, W) shape, no valid pixel, and a
+    median depth outside [`MIN_PLAUSIBLE_DEPTH_M`, `MAX_PLAUSIBLE_DEPTH_M`] (wrong units or scale).
+    """
+    depth = np.asarray(depth)
+    if depth.ndim == 3 and depth.shape[2] == 1:
+        depth = depth[..., 0]
+    if depth.ndim != 2:
+        raise InputError(f"{what}: depth has shape {depth.shape}; expected a single-channel (H, W) image")
+    if depth.dtype == np.uint8:
+        raise InputError(f"{what}: 8-bit depth cannot hold metric depth; give float metres or 16-bit millimetres "
+                         "with depth_scale=0.001")
+    if depth.dtype == np.bool_ or not (np.issubdtype(depth.dtype, np.floating)
+                                       or np.issubdtype(depth.dtype, np.integer)):
+        raise InputError(f"{what}: depth of dtype {depth.dtype}; expected float or 16-bit integers")
+    if not (isinstance(depth_scale, (int, float)) and math.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"{what}: depth_scale={depth_scale!r}; expected a number > 0 (metres per stored unit)")
+    metres = depth.astype(np.float32) * np.float32(depth_scale)
+    valid = np.isfinite(metres) & (metres > 0)
+    if not valid.any():
+        raise InputError(f"{what}: depth has no valid pixel (all NaN or zero)")
+    metres[~valid] = np.nan
+    median = float(np.median(metres[valid]))
+    if median > MAX_PLAUSIBLE_DEPTH_M:
+        raise InputError(f"{what}: median depth {median:.1f} m after depth_scale={depth_scale:g} is implausible; "
+                         "for depth in millimetres pass depth_scale=0.001")
+    if median < MIN_PLAUSIBLE_DEPTH_M:
+        raise InputError(f"{what}: median depth {median:.4f} m after depth_scale={depth_scale:g} is implausible; "
+                         "depth stored in metres needs depth_scale=1 (0.001 is for millimetres)")
+    return metres
+
+
+def plane_depth(depth: np.ndarray) -> float:
+    """The depth of the object plane (the table) in metres: the median of the valid depths of the frame.
+
+    Assumes a roughly top-down view in which the table covers most of the image.
+    """
+    return float(np.nanmedian(depth))
+
+
+def scale_aware_crop(output_size: int, pixel_scale_m: float, intrinsics: Intrinsics, plane_z: float) -> float:
+    """Side (input pixels) of the centre crop that shows objects at the training scale.
+
+    The input image has ``plane_z / f`` metres per pixel at the plane (``f = sqrt(fx fy)``); the network saw
+    ``pixel_scale_m`` metres per network pixel, so the crop spans ``output_size · pixel_scale_m`` metres:
+    ``output_size · pixel_scale_m · f / plane_z`` pixels. A side larger than the image is padded by
+    replicating the border (objects appear smaller in the net than in the image's pixels); a smaller one
+    sees only the image's centre.
+    """
+    focal = math.sqrt(intrinsics.fx * intrinsics.fy)
+    return output_size * pixel_scale_m * focal / plane_z
+
+
+def data_pixel_scale(data: Mapping[str, Any]) -> float | None:
+    """Metres per network-input pixel at the object plane of a data config's training images, when known.
+
+    Synthetic scenes (a ``scene.json`` under ``data.root/*/``): ``eye_z / fx`` (the camera looks straight
+    down at the plane z = 0) times the eval resize factor ``crop / output_size`` (``crop`` the dataset's
+    ``crop_size``, else the shorter image side). Cornell and Jacquard record no camera: None (the detector
+    then never rescales; see README "Use it on your robot").
+    """
+    root = data.get("root")
+    if not root:
+        return None
+    scenes = sorted(Path(str(root)).glob("*/scene.json"))[:1]
+    if not scenes:
+        return None
+    try:
+        camera = json.loads(scenes[0].read_text())["camera"]
+        metres_per_px = float(camera["eye"][2]) / float(camera["fx"])
+        crop = (data.get("dataset") or {}).get("crop_size") or min(int(camera["width"]), int(camera["height"]))
+        return metres_per_px * float(crop) / float(data.get("output_size", 300))
+    except (OSError, KeyError, TypeError, ValueError, IndexError):
+        return None
+
+
+@dataclass
+class Detection:
+    """What one frame gives: the grasps, the network's maps and the input → network matrix.
+
+    Attributes:
+        grasps: best first.
+        maps: dict(q, cos, sin, width), each ``(1, 1, S, S)`` float32 (network pixels).
+        matrix: ``(3, 3)`` input pixels → network pixels (scale and shift).
+        crop_size: side of the centre crop used, input pixels.
+    """
+
+    grasps: list[Grasp]
+    maps: dict[str, torch.Tensor]
+    matrix: np.ndarray
+    crop_size: float
+
+
+# ----------------------------------------------------------------------------------------------- detector
+
+
+class GraspDetector:
+    """A trained grasp network with its preprocessing and decoding, for arrays straight from a camera.
+
+    Args:
+        net: the grasp network (eval mode).
+        info: the checkpoint's run description (`effgrasp.config.load_checkpoint`): ``data.modality``,
+            ``data.output_size``, ``module`` (decoder settings), ``pixel_scale_m``.
+        device: torch device for the network.
+        precision: a Lightning precision string; None: this hardware's default (`effgrasp.precision`).
+        rescale: ``"auto"`` (resample to the training pixel scale when intrinsics, depth and the
+            checkpoint's scale are known) or ``"off"``.
+        crop_size: side of the centre crop in input pixels (wins over ``rescale``); None: see the module doc.
+        threshold: smallest q of a reported grasp; None: the checkpoint's.
+        depth_window: radius (pixels) of the depth median at a grasp centre.
+
+    ``timings`` holds the per-stage wall times (ms) of the last call: ``preprocess``, ``net``, ``decode``,
+    ``backproject``.
+    """
+
+    def __init__(self, net: nn.Module, info: Mapping[str, Any], device: str | torch.device = "cpu",
+                 precision: str | None = None, rescale: str = "auto", crop_size: float | None = None,
+                 threshold: float | None = None, depth_window: int = 3) -> None:
+        if rescale not in RESCALE_MODES:
+            raise InputError(f"rescale={rescale!r}: expected one of {', '.join(RESCALE_MODES)}")
+        self.device = torch.device(device)
+        self.net = prepare_net(net.to(self.device).eval())
+        self.info = dict(info)
+        data = self.info.get("data", {}) or {}
+        self.modality = str(data.get("modality", "rgbd"))
+        self.output_size = int(data.get("output_size", 300))
+        self.pixel_scale_m = self.info.get("pixel_scale_m")
+        self.precision = precision
+        self.rescale = rescale
+        self.crop_size = crop_size
+        self.depth_window = int(depth_window)
+        from effgrasp.module import decode_settings
+
+        module_cfg = self.info.get("module", {}) or {}
+        self.max_width_px = float(module_cfg.get("max_width_px", 150.0))
+        self.decode_settings = decode_settings(module_cfg)
+        if threshold is not None:
+            self.decode_settings["threshold"] = float(threshold)
+        self.timings: dict[str, float] = {}
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", precision: str | None = None,
+                        **kwargs: Any) -> GraspDetector:
+        """Load an effgrasp checkpoint (``weights_only``); ``kwargs`` go to the constructor."""
+        from effgrasp.config import load_checkpoint
+
+        net, info = load_checkpoint(path)
+        return cls(net, info, device=device, precision=precision, **kwargs)
+
+    @property
+    def needs_rgb(self) -> bool:
+        return "rgb" in self.modality
+
+    @property
+    def needs_depth(self) -> bool:
+        return "d" in self.modality
+
+    # -------------------------------------------------------------------- one frame's preprocessing
+    def _prepare(self, rgb: Any, depth: Any, intrinsics: Any, depth_scale: float, what: str,
+                 depth_in_metres: bool = False) -> tuple[np.ndarray, np.ndarray | None, Intrinsics | None,
+                                                          np.ndarray, float]:
+        """Validate one frame; returns ``(net input (C, S, S), raw depth metres or None, intrinsics or None,
+        input → network matrix, crop side)``."""
+        if intrinsics is not None and depth is None:
+            raise InputError(f"{what}: intrinsics without depth: metric grasps need a depth image "
+                             "(pass depth, or drop intrinsics for pixel grasps)")
+        if self.needs_rgb and rgb is None:
+            raise InputError(f"{what}: this checkpoint takes modality {self.modality!r}: pass rgb")
+        if self.needs_depth and depth is None:
+            raise InputError(f"{what}: this checkpoint takes modality {self.modality!r}: pass depth")
+        image = as_rgb(rgb, what) if rgb is not None else None
+        metres = None
+        if depth is not None:
+            metres = (np.asarray(depth, np.float32) if depth_in_metres else as_depth(depth, depth_scale, what))
+        if image is not None and metres is not None and image.shape[:2] != metres.shape[:2]:
+            raise InputError(f"{what}: depth is {metres.shape[1]}x{metres.shape[0]} but rgb is "
+                             f"{image.shape[1]}x{image.shape[0]}; give registered images of one size")
+        camera = parse_intrinsics(intrinsics) if intrinsics is not None else None
+        reference = image if image is not None else metres
+        crop = self.crop_size
+        if crop is None and self.rescale == "auto" and camera is not None and self.pixel_scale_m:
+            crop = scale_aware_crop(self.output_size, float(self.pixel_scale_m), camera, plane_depth(metres))
+        transform = SampleTransform(output_size=self.output_size, crop_size=crop, augment=False)
+        net_rgb = image if self.needs_rgb else None
+        net_depth = inpaint_depth(metres) if self.needs_depth else None
+        warped = transform(net_rgb, net_depth, None, np.zeros((0, 4, 2), np.float32), index=0)
+        side = float(crop) if crop is not None else float(min(reference.shape[:2]))
+        return network_input(warped.rgb, warped.depth, self.modality), metres, camera, warped.matrix, side
+
+    # -------------------------------------------------------------------- batches
+    def infer_batch(self, rgbs: Sequence[Any] | None = None, depths: Sequence[Any] | None = None, k: int = 5,
+                    intrinsics: Any = None, depth_scale: float = 1.0, names: Sequence[str] | None = None,
+                    depth_in_metres: bool = False) -> list[Detection]:
+        """`Detection`s of a batch of frames (any sizes; one forward pass for all).
+
+        Args:
+            rgbs, depths: sequences of arrays (or None / a sequence holding None where not used).
+            intrinsics: one camera for all frames, or a sequence with one per frame.
+            names: what error messages call each frame (default ``frame i``).
+            depth_in_metres: the depths are already validated metres with NaN holes (`as_depth`'s output).
+        """
+        count = len(rgbs) if rgbs is not None else len(depths) if depths is not None else 0
+        if count == 0:
+            return []
+        rgbs = list(rgbs) if rgbs is not None else [None] * count
+        depths = list(depths) if depths is not None else [None] * count
+        if len(rgbs) != len(depths):
+            raise InputError(f"{len(rgbs)} rgb frames but {len(depths)} depth frames")
+        cameras = list(intrinsics) if _per_frame(intrinsics, count) else [intrinsics] * count
+        names = list(names) if names is not None else [f"frame {i}" for i in range(count)]
+        started = time.perf_counter()
+        prepared = [self._prepare(rgbs[i], depths[i], cameras[i], depth_scale, names[i], depth_in_metres)
+                    for i in range(count)]
+        batch = torch.from_numpy(np.stack([p[0] for p in prepared])).to(self.device)
+        t_net = time.perf_counter()
+        with torch.no_grad():
+            maps = run_net(self.net, batch, self.precision)
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        t_decode = time.perf_counter()
+        rows = decode(maps, k=int(k), **self.decode_settings).cpu()
+        t_back = time.perf_counter()
+        detections = []
+        for i, (_, metres, camera, matrix, side) in enumerate(prepared):
+            grasps = pixel_grasps(rows[i], matrix)
+            if camera is not None:
+                grasps = [metric_grasp(g, metres, camera, self.depth_window, names[i]) for g in grasps]
+            frame_maps = {key: value[i:i + 1].cpu() for key, value in maps.items()}
+            detections.append(Detection(grasps, frame_maps, matrix, side))
+        done = time.perf_counter()
+        self.timings = {"preprocess": (t_net - started) * 1e3, "net": (t_decode - t_net) * 1e3,
+                        "decode": (t_back - t_decode) * 1e3, "backproject": (done - t_back) * 1e3}
+        return detections
+
+    def detect_batch(self, rgbs: Sequence[Any] | None = None, depths: Sequence[Any] | None = None, k: int = 5,
+                     intrinsics: Any = None, depth_scale: float = 1.0) -> list[list[Grasp]]:
+        """`detect` for a batch of frames (one forward pass); one list of grasps per frame."""
+        return [d.grasps for d in self.infer_batch(rgbs, depths, k, intrinsics, depth_scale)]
+
+    def detect(self, rgb: Any = None, depth: Any = None, k: int = 5, intrinsics: Any = None,
+               depth_scale: float = 1.0) -> list[Grasp]:
+        """The top-``k`` grasps of one frame, best first (see the module doc for inputs and conventions).
+
+        Args:
+            rgb: ``(H, W, 3)`` uint8 RGB (when the checkpoint's modality uses colour).
+            depth: ``(H, W)`` depth; ``depth * depth_scale`` is metres (uint16 mm: ``depth_scale=0.001``).
+            k: number of grasps.
+            intrinsics: ``fx, fy, cx, cy`` (dict or object), a 3×3 K or ``(fx, fy, cx, cy)``; with depth it
+                adds the metric fields and enables ``rescale="auto"``.
+        """
+        return self.infer_batch([rgb], [depth], k, intrinsics, depth_scale)[0].grasps
+
+
+def _per_frame(intrinsics: Any, count: int) -> bool:
+    """True when ``intrinsics`` is a list / tuple of ``count`` cameras rather than one camera (a nested
+    3×3 K list or ``(fx, fy, cx, cy)`` is one camera)."""
+    if not isinstance(intrinsics, (list, tuple)) or len(intrinsics) != count:
+        return False
+    try:
+        shape = np.asarray(intrinsics, dtype=np.float64).shape
+    except (TypeError, ValueError):
+        return True
+    return shape not in ((3, 3), (4,))
+
+
+def pixel_grasps(rows: torch.Tensor, matrix: np.ndarray) -> list[Grasp]:
+    """``(k, 6)`` decoded rows in network pixels → `Grasp`s in input pixels (rows with score ≤ 0 dropped).
+
+    ``matrix`` is the ``(3, 3)`` input → network map of the eval transform (isotropic scale and shift), so
+    the angle is unchanged and lengths divide by the scale.
+    """
+    scale = float(matrix[0, 0])
+    grasps = []
+    for cx, cy, angle, length, jaw, score in rows.tolist():
+        if score <= 0:
+            continue
+        grasps.append(Grasp(cx=float((cx - matrix[0, 2]) / scale), cy=float((cy - matrix[1, 2]) / scale),
+                            angle=float(angle), length_px=length / scale, jaw_px=jaw / scale, score=score))
+    return grasps

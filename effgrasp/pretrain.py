@@ -1,0 +1,213 @@
+"""``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``weights/``.
+
+    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--model effgrasp]
+                                [--modalities d rgbd] [--output-size 224] [--out weights] [--train-override K=V ...]
+
+1. Generates (or reuses, when ``manifest.json`` matches) domain-randomised scenes
+   (`effgrasp.synth.generate_scenes` with ``randomize=True``: camera scale / FOV / tilt / principal point, table
+   height and tilt, 1-2 objects of 3-15 cm and flat clutter, lighting and colours, a depth-sensor model) under
+   ``--data-dir``: ``train/`` of the training object families, ``test/`` of the unseen test families.
+2. For each modality trains ``--model`` with `effgrasp.train.train` on ``data=synthetic`` reading the **noisy
+   sensor depth** (``data.dataset.depth=stereo``, holes filled by the reader's inpainting as for real files),
+   for at most ``--budget-min`` minutes of training each (Lightning ``max_time``) at the hardware's default
+   precision; the checkpoint is chosen on val (held-out scenes of the training objects); test = the unseen
+   objects' scenes, evaluated once.
+3. Writes ``<out>/<model>-<modality>.ckpt`` (the selected checkpoint's ``net.*`` weights as ``--weights-dtype``
+   plus the run description: what `effgrasp.config.load_checkpoint`, ``effgrasp-eval`` / ``effgrasp-predict
+   ckpt_path=`` and ``effgrasp-train init_from=`` read) and the model card ``<out>/README.md`` filled from each
+   run's ``metrics.json``.  The training runs stay in ``--runs-dir``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger("effgrasp.pretrain")
+
+
+def ensure_scenes(out: Path, settings: dict[str, Any]) -> float:
+    """Generate randomised scenes into ``out`` unless its ``manifest.json`` records the same ``settings``
+    (``scenes, res, seed, objects``); returns the seconds spent (0 when reused)."""
+    from effgrasp.config import write_json
+    from effgrasp.synth import generate_scenes
+
+    manifest = out / "manifest.json"
+    wanted = {**settings, "randomize": True}
+    if manifest.is_file() and json.loads(manifest.read_text()) == wanted:
+        log.info("reusing %d %s scenes in %s", settings["scenes"], settings["objects"], out)
+        return 0.0
+    started = time.time()
+    generate_scenes(out, randomize=True, **settings)
+    write_json(manifest, wanted)
+    return time.time() - started
+
+
+def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path) -> list[str]:
+    """The ``effgrasp-train`` overrides of one pretraining run."""
+    return [
+        "data=synthetic", f"data.root={Path(args.data_dir) / 'train'}", f"data.test_root={Path(args.data_dir) / 'test'}",
+        "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
+        f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
+        f"++trainer.max_time=00:00:{int(args.budget_min):02d}:{int(round(args.budget_min % 1 * 60)):02d}",
+        f"seed={args.seed}", f"paths.output_dir={run_dir}", *args.train_override,
+    ]
+
+
+def slim_checkpoint(selected: Path, target: Path, dtype: torch.dtype, extra: dict[str, Any]) -> dict[str, Any]:
+    """Write the ``net.*`` weights (floating tensors as ``dtype``) and the run description of checkpoint
+    ``selected`` to ``target``; returns ``{"epoch", "global_step", "bytes"}``."""
+    checkpoint = torch.load(selected, map_location="cpu", weights_only=True)
+    weights = {key: (value.to(dtype) if value.is_floating_point() else value)
+               for key, value in checkpoint["state_dict"].items() if key.startswith("net.")}
+    target.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": weights, "effgrasp": checkpoint["effgrasp"], "epoch": checkpoint.get("epoch"),
+                "global_step": checkpoint.get("global_step"), "pretrain": extra}, target)
+    return {"epoch": checkpoint.get("epoch"), "global_step": checkpoint.get("global_step"),
+            "bytes": target.stat().st_size}
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f} %"
+
+
+def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_s: float, command: str) -> str:
+    """The Markdown model card ``weights/README.md`` from the runs' figures."""
+    rows = ["| file | params | size | epochs / steps | train time | val top-1 | test top-1 (unseen objects) | test top-5 |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for run in runs:
+        metrics = run["metrics"]
+        rows.append(f"| `{run['file']}` | {metrics['params']:,} | {run['bytes'] / 1e6:.1f} MB | "
+                    f"{run['epoch'] + 1} / {run['global_step']} | {metrics['seconds'] / 60:.1f} min | "
+                    f"{_percent(metrics['val'].get('acc'))} | {_percent(metrics.get('test', {}).get('acc'))} | "
+                    f"{_percent(metrics.get('test', {}).get('acc_topk'))} |")
+    n = runs[0]["metrics"]["n"] if runs else {}
+    return f"""# Pretrained weights
+
+EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic scenes only (`make pretrain`,
+`effgrasp/pretrain.py`); no real image was used.
+
+## Data
+- {args.scenes} randomised scenes of the training object families (`random_urdfs` ids not divisible by 5),
+  split image-wise into train / val ({n.get('train')} / {n.get('val')}); {args.test_scenes} scenes of the unseen test
+  families (ids divisible by 5) as the test part ({n.get('test')}); {args.res}² renders resized to
+  {args.output_size}², seed {args.seed}; generation took {generation_s / 60:.1f} min (0 = reused).
+- Randomised per scene (`effgrasp/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
+  300² (gripper openings ≈ 5-145 px), FOV 40-70°, camera tilt ≤ 5°, principal point ±6 px, table height and tilt
+  ≤ 2°, 1-2 objects of 3-15 cm plus flat clutter, table colour / texture, lighting, white balance, gamma, noise.
+- Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: noise growing with distance,
+  quantisation, missing pixels at discontinuities and random holes, inpainted by the reader as real files are);
+  labels come from the perfect depth.
+
+## Budget and figures
+At most {args.budget_min:g} min of training per file on this machine's CPU at the default precision
+(`effgrasp/precision.py`), batch {args.batch_size}; checkpoint chosen on **val**, **test** evaluated once on the
+unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
+
+{chr(10).join(rows)}
+
+Real-camera figures (zero-shot on Cornell / Jacquard, fine-tuned vs from scratch) are not produced by
+`make pretrain`; they belong here with their split and budget when measured.
+
+## Reproduce
+```bash
+{command}
+```
+
+## Use
+```bash
+.venv/bin/effgrasp-predict ckpt_path=weights/{args.model}-d.ckpt rgb=RGB.png depth=DEPTH.png depth_scale=0.001 out=preds/
+.venv/bin/effgrasp-eval ckpt_path=weights/{args.model}-rgbd.ckpt data=cornell data.root=PATH split=test
+.venv/bin/effgrasp-train init_from=weights/{args.model}-d.ckpt data=cornell data.root=PATH trainer.max_epochs=20
+```
+`init_from` takes the architecture and modality from the file (see `conf/train.yaml`), starts a new run with a
+fresh optimiser and, with `freeze=encoder freeze_epochs=N`, keeps the encoder fixed for the first N epochs.
+
+## Continue the pretraining on a GPU
+More scenes and time, same script: `python -m effgrasp.pretrain --scenes 20000 --test-scenes 1000
+--budget-min 120 --output-size 300 --train-override trainer=gpu` (scenes are generated on the CPU at
+≥ 300/min; `--data-dir` keeps them for later runs), or continue these weights on new scenes with
+`effgrasp-train init_from=weights/{args.model}-rgbd.ckpt data=synthetic data.root=... data.dataset.depth=stereo trainer=gpu`.
+"""
+
+
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=2000, help="randomised training-family scenes (train + val)")
+    parser.add_argument("--test-scenes", type=int, default=200, help="randomised scenes of the unseen test families")
+    parser.add_argument("--budget-min", type=float, default=40.0, help="training minutes per modality")
+    parser.add_argument("--model", default="effgrasp", help="a conf/model choice (effgrasp, effgrasp_lite, ...)")
+    parser.add_argument("--modalities", nargs="+", default=["d", "rgbd"], choices=["d", "rgb", "rgbd"])
+    parser.add_argument("--res", type=int, default=300, help="render size of the scenes (pixels)")
+    parser.add_argument("--output-size", type=int, default=224, help="network input side (pixels)")
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--data-dir", default="data/synthetic-randomized", help="where the scenes are kept")
+    parser.add_argument("--runs-dir", default="outputs/pretrain", help="where the training runs go")
+    parser.add_argument("--out", default="weights", help="where the checkpoints and the model card go")
+    parser.add_argument("--weights-dtype", default="bfloat16", choices=["bfloat16", "float32"])
+    parser.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
+                        help="extra effgrasp-train override (repeatable), e.g. trainer=gpu")
+    return parser.parse_args(argv)
+
+
+def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
+    """Generate, train each modality, write the weights and the card; returns one record per weights file."""
+    from hydra import compose, initialize_config_dir
+
+    from effgrasp.config import CONF_DIR, write_json
+    from effgrasp.train import train
+
+    data_dir, out = Path(args.data_dir), Path(args.out)
+    generation_s = ensure_scenes(data_dir / "train", {"scenes": args.scenes, "res": args.res, "seed": args.seed,
+                                                      "objects": "train", "progress": False})
+    generation_s += ensure_scenes(data_dir / "test", {"scenes": args.test_scenes, "res": args.res,
+                                                      "seed": args.seed + 1, "objects": "test", "progress": False})
+    stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+    runs = []
+    for modality in args.modalities:
+        run_dir = Path(args.runs_dir) / stamp / f"{args.model}-{modality}"
+        overrides = train_overrides(args, modality, run_dir)
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            metrics = train(compose(config_name="train", overrides=overrides))
+        selected = Path(metrics["checkpoint"] or run_dir / "checkpoints" / "last.ckpt")
+        name = f"{args.model}-{modality}.ckpt"
+        extra = {"command": command, "overrides": overrides, "metrics": metrics}
+        written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
+        runs.append({"file": name, "metrics": metrics, "run_dir": str(run_dir), **written})
+        log.info("wrote %s (%d bytes) from %s", out / name, written["bytes"], selected)
+    (out / "README.md").write_text(model_card(args, runs, generation_s, command))
+    write_json(Path(args.runs_dir) / stamp / "pretrain.json", {"runs": runs, "generation_s": generation_s})
+    return runs
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m effgrasp.pretrain``: bad input ends with one line ``effgrasp-pretrain: error: ...``."""
+    from effgrasp.errors import USER_ERRORS
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    args = parse(argv)
+    command = "python -m effgrasp.pretrain " + shlex.join(sys.argv[1:] if argv is None else argv)
+    try:
+        runs = pretrain(args, command)
+    except USER_ERRORS as err:
+        print(f"effgrasp-pretrain: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    for run in runs:
+        test = run["metrics"].get("test", {})
+        print(f"{Path(args.out) / run['file']}: val top-1 {_percent(run['metrics']['val'].get('acc'))}, "
+              f"test top-1 {_percent(test.get('acc'))} (unseen objects, synthetic)")
+    print(f"model card: {Path(args.out) / 'README.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,227 @@
+"""Domain randomisation of the synthetic scenes (``effgrasp-synth randomize=true``): what is drawn, and the
+depth-sensor and RGB models applied to the rendered images.
+
+:class:`Randomization` holds the ranges (``conf/synth.yaml``'s ``randomization`` node mirrors it);
+:func:`draw` turns them into one scene's values from the scene's random generator (all of them are stored in
+``scene.json`` under ``"randomization"``, so a scene can be replayed); :func:`sensor_depth` turns the perfect
+depth into the noisy "stereo" depth written as ``0_<id>_stereo_depth.tiff``; :func:`camera_rgb` applies the
+camera's white balance, gamma and noise to the rendered RGB.
+
+Sizes are given at ``res = 300`` and scale with the image side: ``px_per_m`` is the image scale at the table
+(pixels per metre at the look-at point), drawn log-uniformly.  At 300² the default [200, 1700] px/m puts a
+2.5-8.5 cm gripper opening at 5-145 px: Cornell's 480→300 crop (median ≈ 25 px), Jacquard resized to 300
+(10th-90th percentile 6-53 px) and close-ups larger than both.  The camera distance follows from the scale
+and the drawn field of view (``distance = fx / px_per_m``).
+
+Depth sensor (a structured-light / stereo model, z = perfect z-distance in metres):
+``z + N(0, σ0 + σ2 z²)`` (noise growing with distance), rounded to steps of ``q2 z²`` (disparity
+quantisation), then missing pixels (written as 0, which the readers treat as holes and inpaint): every pixel
+within ``edge_dilate_px`` of a depth discontinuity (a jump above ``edge_jump_m + edge_rel · z`` to a
+4-neighbour) with probability ``edge_drop``, and ``holes`` random disks of radius 1..``hole_radius_px``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Ranges of the randomised scene parameters (uniform in [low, high] unless said otherwise).
+
+    Camera: ``px_per_m`` (log-uniform, at res 300), ``fov_deg``, ``tilt_deg`` (optical axis off the table
+    normal, random azimuth), ``principal_px`` (principal point offset, each axis, at res 300).
+    Table: ``table_height`` (m), ``table_tilt_deg``.  Objects: ``objects`` (count, integers, at most one per
+    12 cm of view width), ``extent`` (m, largest side, capped at 45 % of the view and 35 % of the camera distance), ``distractors`` (count of
+    flat 1.5-3.5 mm plates of ``distractor_size`` m: visible clutter too low to grasp).
+    Depth sensor (see the module doc): ``noise_sigma0`` (m), ``noise_sigma2`` (m per m²), ``quant_step2``
+    (m per m²), ``edge_drop`` (probability), ``edge_dilate_px`` (integers), ``holes`` (count, integers),
+    ``hole_radius_px``.  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
+    texture instead of a plain colour), ``light_elevation_deg``, ``light_intensity`` (diffuse coefficient),
+    ``ambient``, ``white_balance`` (gain per channel), ``gamma``, ``rgb_noise`` (σ, 0-255 scale).
+    """
+
+    px_per_m: Range = (200.0, 1700.0)
+    fov_deg: Range = (40.0, 70.0)
+    tilt_deg: Range = (0.0, 5.0)
+    principal_px: Range = (-6.0, 6.0)
+    table_height: Range = (-0.05, 0.05)
+    table_tilt_deg: Range = (0.0, 2.0)
+    objects: Range = (1, 2)
+    extent: Range = (0.03, 0.15)
+    distractors: Range = (0, 3)
+    distractor_size: Range = (0.01, 0.04)
+    noise_sigma0: Range = (0.0005, 0.0015)
+    noise_sigma2: Range = (0.0005, 0.0025)
+    quant_step2: Range = (0.0005, 0.002)
+    edge_drop: Range = (0.5, 1.0)
+    edge_dilate_px: Range = (0, 2)
+    holes: Range = (0, 20)
+    hole_radius_px: Range = (1.0, 4.0)
+    table_rgb: Range = (0.2, 0.95)
+    table_texture: float = 0.5
+    light_elevation_deg: Range = (35.0, 90.0)
+    light_intensity: Range = (0.4, 0.8)
+    ambient: Range = (0.4, 0.8)
+    white_balance: Range = (0.85, 1.15)
+    gamma: Range = (0.8, 1.25)
+    rgb_noise: Range = (0.0, 4.0)
+
+    @classmethod
+    def from_dict(cls, record: dict[str, Any] | None) -> Randomization:
+        """From a plain dict (a config node); lists become tuples; unknown keys raise ``TypeError``."""
+        names = {f.name for f in fields(cls)}
+        values = dict(record or {})
+        unknown = set(values) - names
+        if unknown:
+            raise TypeError(f"unknown randomization keys {sorted(unknown)}; expected some of {sorted(names)}")
+        return cls(**{k: tuple(v) if isinstance(v, list | tuple) else v for k, v in values.items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+def _uniform(rng: np.random.Generator, bounds: Range) -> float:
+    return float(rng.uniform(bounds[0], bounds[1]))
+
+
+def _integer(rng: np.random.Generator, bounds: Range) -> int:
+    return int(rng.integers(int(bounds[0]), int(bounds[1]) + 1))
+
+
+def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str, Any]:
+    """One scene's randomised values (plain data, what ``scene.json`` stores under ``"randomization"``).
+
+    Returns:
+        ``camera`` (``fov_deg``, ``px_per_m`` at this ``res``, ``distance`` m from the look-at point, ``tilt_deg``,
+        ``azimuth_deg``, ``principal_offset`` px, ``look_at`` (x, y) m), ``table`` (:class:`Table` fields),
+        ``objects`` (count, ``extent_range`` m, ``spread`` m), ``distractors`` (list of box half extents
+        and yaw), ``sensor`` (the depth model's values), ``rgb`` (table colour / texture index, lighting,
+        white balance, gamma, noise).
+    """
+    zoom = res / 300.0
+    low, high = ranges.px_per_m
+    px_per_m = float(math.exp(rng.uniform(math.log(low), math.log(high)))) * zoom
+    fov = _uniform(rng, ranges.fov_deg)
+    fx = res / (2.0 * math.tan(math.radians(fov) / 2.0))
+    view = res / px_per_m  # metres of table across the image
+    count = min(_integer(rng, ranges.objects), max(1, int(view / 0.12)))
+    # objects stay within 45 % of the view and (so that perspective does not push a tall one out of a
+    # close-up) 35 % of the camera distance
+    extent_high = min(ranges.extent[1], 0.45 * view, 0.35 * fx / px_per_m)
+    extent_low = min(ranges.extent[0], 0.6 * extent_high)
+    camera = {"fov_deg": fov, "px_per_m": px_per_m, "distance": fx / px_per_m,
+              "tilt_deg": _uniform(rng, ranges.tilt_deg), "azimuth_deg": _uniform(rng, (-180.0, 180.0)),
+              "principal_offset": [_uniform(rng, ranges.principal_px) * zoom for _ in range(2)],
+              "look_at": [float(v) for v in rng.uniform(-0.01, 0.01, size=2)]}
+    table = {"height": _uniform(rng, ranges.table_height), "tilt_deg": _uniform(rng, ranges.table_tilt_deg),
+             "azimuth_deg": _uniform(rng, (-180.0, 180.0))}
+    half_view = view / 2.0
+    distractors = [{"half_extents": [_uniform(rng, ranges.distractor_size) / 2, _uniform(rng, ranges.distractor_size) / 2,
+                                     _uniform(rng, (0.00075, 0.00175))],
+                    "xy": [float(v) for v in rng.uniform(-0.6 * half_view, 0.6 * half_view, size=2)],
+                    "yaw": _uniform(rng, (-math.pi, math.pi)),
+                    "rgba": [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]}
+                   for _ in range(_integer(rng, ranges.distractors))]
+    objects = {"count": count, "extent_range": [extent_low, extent_high],
+               "spread": max(0.4 * half_view - 0.02 * (count - 1) - extent_high / 2, 0.003)}
+    sensor = {"sigma0": _uniform(rng, ranges.noise_sigma0), "sigma2": _uniform(rng, ranges.noise_sigma2),
+              "quant_step2": _uniform(rng, ranges.quant_step2), "edge_drop": _uniform(rng, ranges.edge_drop),
+              "edge_dilate_px": _integer(rng, ranges.edge_dilate_px), "holes": _integer(rng, ranges.holes),
+              "hole_radius_px": _uniform(rng, ranges.hole_radius_px) * zoom, "edge_jump_m": 0.004,
+              "edge_rel": 0.01}
+    elevation = math.radians(_uniform(rng, ranges.light_elevation_deg))
+    light_azimuth = rng.uniform(-math.pi, math.pi)
+    rgb = {"table_rgba": [_uniform(rng, ranges.table_rgb) for _ in range(3)] + [1.0],
+           "table_texture": int(rng.integers(0, TEXTURES)) if rng.random() < ranges.table_texture else -1,
+           "light": {"lightDirection": [math.cos(elevation) * math.cos(light_azimuth),
+                                        math.cos(elevation) * math.sin(light_azimuth), math.sin(elevation)],
+                     "lightColor": [_uniform(rng, (0.85, 1.0)) for _ in range(3)],
+                     "lightDiffuseCoeff": _uniform(rng, ranges.light_intensity),
+                     "lightAmbientCoeff": _uniform(rng, ranges.ambient),
+                     "lightSpecularCoeff": _uniform(rng, (0.0, 0.3)), "shadow": int(rng.random() < 0.3)},
+           "white_balance": [_uniform(rng, ranges.white_balance) for _ in range(3)],
+           "gamma": _uniform(rng, ranges.gamma), "noise": _uniform(rng, ranges.rgb_noise)}
+    return {"camera": camera, "table": table, "objects": objects, "distractors": distractors, "sensor": sensor,
+            "rgb": rgb}
+
+
+def sensor_depth(depth: np.ndarray, sensor: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
+    """The noisy sensor depth of a perfect depth image (see the module doc).
+
+    Args:
+        depth: ``(H, W)`` float32 perfect z-distance (metres).
+        sensor: the ``sensor`` values of :func:`draw`.
+    Returns:
+        ``(H, W)`` float32 metres; 0 where the sensor returns nothing (discontinuities and holes).
+    """
+    z = depth.astype(np.float32)
+    noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * (sensor["sigma0"] + sensor["sigma2"] * z * z)
+    step = np.maximum(np.float32(sensor["quant_step2"]) * z * z, np.float32(1e-6))
+    noisy = np.round(noisy / step) * step
+    jump = np.zeros(z.shape, dtype=bool)
+    threshold = sensor["edge_jump_m"] + sensor["edge_rel"] * z
+    dx = np.abs(np.diff(z, axis=1)) > np.minimum(threshold[:, 1:], threshold[:, :-1])
+    dy = np.abs(np.diff(z, axis=0)) > np.minimum(threshold[1:], threshold[:-1])
+    jump[:, 1:] |= dx
+    jump[:, :-1] |= dx
+    jump[1:] |= dy
+    jump[:-1] |= dy
+    radius = int(sensor["edge_dilate_px"])
+    if radius > 0:
+        jump = cv2.dilate(jump.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
+    missing = jump & (rng.random(z.shape) < sensor["edge_drop"])
+    holes = np.zeros(z.shape, dtype=np.uint8)
+    height, width = z.shape
+    for _ in range(int(sensor["holes"])):
+        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        cv2.circle(holes, centre, max(1, int(round(rng.uniform(1.0, max(1.0, sensor["hole_radius_px"]))))), 1, -1)
+    missing |= holes > 0
+    return np.where(missing, 0.0, noisy).astype(np.float32)
+
+
+def camera_rgb(rgb: np.ndarray, values: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
+    """``(H, W, 3)`` uint8 rendered RGB → the same with per-channel gain, gamma and Gaussian noise."""
+    levels = np.arange(256, dtype=np.float32) / 255.0
+    table = np.stack([np.clip(levels * gain, 0.0, 1.0) ** np.float32(values["gamma"]) * 255.0
+                      for gain in values["white_balance"]], axis=1)  # (256, 3) per-channel curve
+    image = cv2.LUT(rgb, np.rint(table).astype(np.uint8)[:, None, :])
+    noise = rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(values["noise"])
+    return cv2.add(image, np.rint(noise).astype(np.int16), dtype=cv2.CV_8U)
+
+
+TEXTURES = 6
+
+
+def table_textures(directory: str, size: int = 128, seed: int = 0) -> list[str]:
+    """Write ``TEXTURES`` procedural table textures (PNG, ``size``²: wood-like stripes, checkers, speckle,
+    blotches) into ``directory``; returns their paths.  The same ``seed`` gives the same images."""
+    from pathlib import Path
+
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
+    paths = []
+    for index in range(TEXTURES):
+        base = rng.uniform(0.3, 0.9, size=3).astype(np.float32)
+        kind = index % 3
+        if kind == 0:  # stripes with a wobble (wood grain)
+            pattern = 0.5 + 0.5 * np.sin(2 * np.pi * (rng.uniform(4, 12) * yy + 0.3 * np.sin(6 * xx)))
+        elif kind == 1:  # checkers
+            cells = int(rng.integers(2, 8))
+            pattern = ((np.floor(xx * cells) + np.floor(yy * cells)) % 2).astype(np.float32)
+        else:  # blurred speckle
+            pattern = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), rng.uniform(1, 4))
+            pattern = (pattern - pattern.min()) / max(float(np.ptp(pattern)), 1e-6)
+        contrast = rng.uniform(0.1, 0.4)
+        image = np.clip(base[None, None, :] * (1.0 - contrast + contrast * pattern[..., None]), 0, 1)
+        path = str(Path(directory) / f"table_{index}.png")
+        cv2.imwrite(path, (image[..., ::-1] * 255).astype(np.uint8))
+        paths.append(path)
+    return paths

@@ -1,0 +1,256 @@
+"""The detector API (effgrasp/detector.py): pinhole back-projection, metric grasps on synthetic scenes, the
+yaw sign, the scale-aware crop, `detect` on numpy = `effgrasp-predict` on files, and one-line errors.
+
+The checkpoint comes from a tiny training run on bar scenes the module generates (no shared data needed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import tifffile
+import torch
+from compose import compose_config
+
+from effgrasp.data.jacquard import jacquard_polygons
+from effgrasp.data.labels import read_jacquard_grasps
+from effgrasp.detector import (
+    Grasp,
+    GraspDetector,
+    Intrinsics,
+    back_project,
+    metric_grasp,
+    parse_intrinsics,
+    window_depth,
+)
+from effgrasp.errors import InputError
+from effgrasp.geometry import grasps_to_polygons, polygons_to_grasps
+from effgrasp.predict import predict
+
+SIZE = 64  # network input of the tiny checkpoint
+
+
+def tiny_checkpoint(tmp: Path, scenes: Path) -> Path:
+    """Train ``effgrasp_lite`` for 1 epoch of 2 batches on ``scenes``; returns last.ckpt."""
+    from effgrasp.train import train
+
+    cfg = compose_config("train", [
+        "data=synthetic", f"data.root={scenes}", "data.test_root=null", "model=effgrasp_lite",
+        f"data.output_size={SIZE}", "data.batch_size=2", "trainer.max_epochs=1", "++trainer.limit_train_batches=2",
+        "++trainer.limit_val_batches=1", "~callbacks.progress_bar", "trainer.enable_progress_bar=false",
+        "trainer.enable_model_summary=false", "test=false"], tmp / "run")
+    train(cfg)
+    return tmp / "run" / "checkpoints" / "last.ckpt"
+
+
+def bar_scenes(out: Path, count: int = 6, res: int = 128) -> list[Path]:
+    """Synthetic scenes of one bar each (known box geometry and pose), default camera."""
+    from effgrasp.synth import generate_scenes
+
+    return generate_scenes(out, count, res=res, seed=3, shape="bar", progress=False)
+
+
+def scene_arrays(directory: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """RGB (uint8 RGB), depth (float metres), ground-truth polygons and scene.json of a scene folder."""
+    prefix = next(directory.glob("*_RGB.png")).name[:-len("RGB.png")]
+    rgb = cv2.cvtColor(cv2.imread(str(directory / f"{prefix}RGB.png")), cv2.COLOR_BGR2RGB)
+    depth = tifffile.imread(directory / f"{prefix}perfect_depth.tiff")
+    polygons = jacquard_polygons(read_jacquard_grasps(directory / f"{prefix}grasps.txt")[0])
+    return rgb, depth, polygons, json.loads((directory / "scene.json").read_text())
+
+
+def quaternion_matrix(q: list[float]) -> np.ndarray:
+    """(3, 3) rotation of a pybullet quaternion ``(x, y, z, w)``."""
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def camera_to_world(point: tuple[float, float, float], eye: list[float]) -> np.ndarray:
+    """The synthetic top-down camera (image up = world +y): camera x = world x, y = -world y, z = -world z."""
+    x, y, z = point
+    return np.array([eye[0] + x, eye[1] - y, eye[2] - z])
+
+
+def box_distance(point: np.ndarray, centre: list[float], orientation: list[float], half: list[float]) -> float:
+    """Unsigned distance (m) of a world point to the surface of an oriented box."""
+    local = quaternion_matrix(orientation).T @ (point - np.asarray(centre))
+    outside = np.maximum(np.abs(local) - np.asarray(half), 0.0)
+    if outside.any():
+        return float(np.linalg.norm(outside))
+    return float(np.min(np.asarray(half) - np.abs(local)))
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("detector")
+    scenes = bar_scenes(tmp / "bars")
+    ckpt = tiny_checkpoint(tmp, tmp / "bars")
+    return {"tmp": tmp, "scenes": scenes, "ckpt": ckpt}
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+
+
+def test_pinhole_back_projection_hand_worked():
+    camera = Intrinsics(fx=500.0, fy=400.0, cx=320.0, cy=240.0)
+    # u = 420 is 100 px right of cx: x = 100 * 0.8 / 500 = 0.16 m; v = 140 is 100 px above cy: y = -0.2 m.
+    assert back_project(420.0, 140.0, 0.8, camera) == pytest.approx((0.16, -0.2, 0.8))
+    depth = np.full((480, 640), 0.8, np.float32)
+    depth[138:143, 418:423] = np.nan  # holes are ignored...
+    depth[140, 420] = 5.0  # ...and one outlier does not move the median
+    depth[139, 419] = 0.0
+    assert window_depth(depth, 420.0, 140.0, radius=3) == pytest.approx(0.8)
+    flat = metric_grasp(Grasp(420.0, 140.0, 0.0, 50.0, 20.0, 0.9), depth, camera)
+    assert flat.position_m == pytest.approx((0.16, -0.2, 0.8))
+    # opening along image x: 50 px * 0.8 m / 500 px = 0.08 m; jaw along image y: 20 * 0.8 / 400 = 0.04 m
+    assert flat.opening_m == pytest.approx(0.08) and flat.jaw_m == pytest.approx(0.04)
+    assert flat.approach == (0.0, 0.0, 1.0) and flat.yaw == pytest.approx(0.0)
+    upright = metric_grasp(Grasp(420.0, 140.0, -math.pi / 2, 50.0, 20.0, 0.9), depth, camera)
+    assert upright.opening_m == pytest.approx(0.1) and upright.jaw_m == pytest.approx(0.032)
+    # K matrix, dict, object and sequence give the same camera
+    K = [[500.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]]
+    for form in (K, np.array(K), {"fx": 500, "fy": 400, "cx": 320, "cy": 240}, (500, 400, 320, 240), camera,
+                 {"camera": {"K": K}}):
+        assert parse_intrinsics(form) == camera
+
+
+def test_yaw_sign_and_opening_direction():
+    """angle +30° (counter-clockwise as seen) → yaw -30°: the fingers lie along (cos yaw, sin yaw, 0)."""
+    camera = Intrinsics(600.0, 600.0, 319.5, 239.5)
+    depth = np.full((480, 640), 0.5, np.float32)
+    grasp = metric_grasp(Grasp(300.0, 200.0, math.radians(30), 60.0, 30.0, 1.0), depth, camera)
+    assert grasp.yaw == pytest.approx(math.radians(-30))
+    corners = grasps_to_polygons(torch.tensor([[300.0, 200.0, math.radians(30), 60.0, 30.0]]))[0].numpy()
+    finger_a, finger_b = (corners[0] + corners[3]) / 2, (corners[1] + corners[2]) / 2  # opening-edge ends
+    a, b = (np.array(back_project(*finger, 0.5, camera)) for finger in (finger_a, finger_b))
+    direction = (b - a) / np.linalg.norm(b - a)
+    assert abs(direction @ np.array([math.cos(grasp.yaw), math.sin(grasp.yaw), 0.0])) == pytest.approx(1.0)
+    assert np.linalg.norm(b - a) == pytest.approx(grasp.opening_m, rel=1e-6)
+    # the finger at larger image x is higher in the image (smaller v) for a counter-clockwise angle
+    assert (b[1] - a[1]) * (b[0] - a[0]) < 0
+    assert metric_grasp(Grasp(300.0, 200.0, -math.pi / 2, 60.0, 30.0, 1.0), depth, camera).yaw == pytest.approx(
+        -math.pi / 2)  # yaw stays in [-π/2, π/2)
+
+
+def test_ground_truth_centres_land_on_the_object_and_yaw_crosses_the_bar(setup):
+    """scene.json's camera + depth back-project every ground-truth centre onto the bar (≤ 5 mm from its
+    surface), and the yaw, taken to the world, crosses the bar's long axis (pins the sign on images)."""
+    crossing_checked = 0
+    for directory in setup["scenes"]:
+        _, depth, polygons, scene = scene_arrays(directory)
+        camera, bar = scene["camera"], scene["objects"][0]
+        rows = polygons_to_grasps(torch.from_numpy(polygons.astype(np.float64))).numpy()
+        axis = quaternion_matrix(bar["orientation"])[:, 0]  # the bar's long (local x) axis, world frame
+        discriminative = abs(math.sin(2 * math.atan2(axis[1], axis[0]))) > 0.5  # a flipped sign would fail
+        dots = []
+        for cx, cy, angle, length, jaw in rows:
+            grasp = metric_grasp(Grasp(cx, cy, angle, length, jaw, 1.0), depth, parse_intrinsics(camera), radius=1)
+            world = camera_to_world(grasp.position_m, camera["eye"])
+            assert box_distance(world, bar["position"], bar["orientation"], bar["half_extents"]) <= 0.005
+            opening_world = np.array([math.cos(grasp.yaw), -math.sin(grasp.yaw), 0.0])
+            dots.append(abs(opening_world @ axis) / np.linalg.norm(axis[:2]))
+        assert np.median(dots) < 0.5, (directory, np.median(dots))
+        crossing_checked += discriminative
+    assert crossing_checked >= 2
+
+
+# ----------------------------------------------------------------------------------------------- detector
+
+
+def test_checkpoint_records_pixel_scale_and_auto_crop(setup):
+    detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    rgb, depth, _, scene = scene_arrays(setup["scenes"][0])
+    camera = scene["camera"]
+    assert detector.pixel_scale_m == pytest.approx(camera["eye"][2] / camera["fx"] * camera["width"] / SIZE)
+    # on an image from the training camera, the scale-aware crop is the whole image
+    found = detector.infer_batch([rgb], [depth], k=3, intrinsics=camera)[0]
+    assert found.crop_size == pytest.approx(camera["width"], rel=0.02)
+    # the same scene with a wider field of view (image padded by 64 px): auto crops back to the
+    # training scale, so the grasps are the original ones shifted by the padding; off does not
+    pad = 64
+    wide_rgb = cv2.copyMakeBorder(rgb, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    wide_depth = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    wide = {"fx": camera["fx"], "fy": camera["fy"], "cx": camera["cx"] + pad, "cy": camera["cy"] + pad}
+    by_hand = camera["width"] * camera["eye"][2] / float(np.median(wide_depth))  # S · scale · f / Z_plane
+    base = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, crop_size=by_hand)
+    auto = detector.detect(wide_rgb, wide_depth, k=3, intrinsics=wide)
+    by_crop = base.detect(wide_rgb, wide_depth, k=3)
+    assert np.allclose([(g.cx, g.cy, g.angle) for g in auto], [(g.cx, g.cy, g.angle) for g in by_crop], atol=1e-4)
+    original = detector.detect(rgb, depth, k=3, intrinsics=camera)
+    assert np.allclose([(g.cx, g.cy) for g in auto], [(g.cx + pad, g.cy + pad) for g in original], atol=3.0)
+    assert detector.infer_batch([wide_rgb], [wide_depth], k=1, intrinsics=wide)[0].crop_size == pytest.approx(
+        camera["width"], rel=0.02)
+    off = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, rescale="off")
+    assert off.infer_batch([wide_rgb], [wide_depth], k=1, intrinsics=wide)[0].crop_size == camera["width"] + 2 * pad
+    assert all(g.position_m is not None and g.position_m[2] > 0.5 for g in auto)
+
+
+def test_detect_numpy_equals_predict_files(setup, tmp_path, capsys):
+    """uint16 millimetres from a 'driver' + depth_scale through the API = the same frame as files through
+    effgrasp-predict (with a camera file)."""
+    rgb, depth, _, scene = scene_arrays(setup["scenes"][1])
+    depth_mm = np.round(depth * 1000).astype(np.uint16)
+    depth_mm[:3, :3] = 0  # a few holes, as drivers report them
+    cv2.imwrite(str(tmp_path / "frame_rgb.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(tmp_path / "frame_depth.png"), depth_mm)
+    (tmp_path / "camera.json").write_text(json.dumps({"fx": scene["camera"]["fx"], "fy": scene["camera"]["fy"],
+                                                      "cx": scene["camera"]["cx"], "cy": scene["camera"]["cy"]}))
+    cfg = compose_config("predict", [f"ckpt_path={setup['ckpt']}", f"rgb={tmp_path / 'frame_rgb.png'}",
+                                     f"depth={tmp_path / 'frame_depth.png'}", "depth_scale=0.001",
+                                     f"camera={tmp_path / 'camera.json'}", f"out={tmp_path / 'out'}", "k=3",
+                                     "threshold=-10"], tmp_path)
+    records = predict(cfg)
+    assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(records))
+    detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    grasps = detector.detect(rgb=rgb, depth=depth_mm, depth_scale=0.001, k=3, intrinsics=scene["camera"])
+    assert len(records) == len(grasps) >= 1
+    for record, grasp in zip(records, grasps, strict=True):
+        expected = grasp.to_record()
+        assert set(record) == set(expected) >= {"position_m", "yaw_deg", "opening_m", "jaw_m", "approach"}
+        for key, value in expected.items():
+            assert np.allclose(record[key], value, rtol=1e-5, atol=1e-6), key
+        assert record["yaw_deg"] == pytest.approx(-record["angle_deg"]) or abs(record["angle_deg"]) == 90
+    assert set(detector.timings) == {"preprocess", "net", "decode", "backproject"}
+    batch = detector.detect_batch([rgb, rgb], [depth_mm, depth_mm], k=3, intrinsics=scene["camera"],
+                                  depth_scale=0.001)
+    assert [[g.cx for g in frame] for frame in batch] == [[g.cx for g in grasps]] * 2
+
+
+# ----------------------------------------------------------------------------------------------- errors
+
+
+def one_line_error(call) -> str:
+    with pytest.raises(InputError) as caught:
+        call()
+    message = str(caught.value)
+    assert "\n" not in message
+    return message
+
+
+def test_bad_input_gets_one_line_errors(setup):
+    detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    rgb, depth, _, scene = scene_arrays(setup["scenes"][2])
+    camera = scene["camera"]
+    assert "intrinsics without depth" in one_line_error(lambda: detector.detect(rgb=rgb, intrinsics=camera))
+    assert "depth is 100x128 but rgb is 128x128" in one_line_error(
+        lambda: detector.detect(rgb=rgb, depth=depth[:, :100]))
+    for fx in (0.0, -5.0):
+        assert "focal length must be positive" in one_line_error(
+            lambda fx=fx: detector.detect(rgb, depth, intrinsics={**camera, "fx": fx}))
+    for K in (np.eye(4), [[1.0, 2.0], [3.0, 4.0]], np.eye(3)[:2]):
+        assert "expected 3x3" in one_line_error(lambda K=K: detector.detect(rgb, depth, intrinsics=K))
+    holes = np.zeros_like(depth)
+    holes[:2, :2] = 0.6  # valid only in one corner: the grasps' depth windows are all holes
+    assert "no valid depth (all holes) within 3 px of the grasp" in one_line_error(
+        lambda: detector.detect(rgb, holes, k=5, intrinsics=camera))
+    assert "no valid pixel" in one_line_error(lambda: detector.detect(rgb, np.zeros_like(depth)))
+    assert "depth_scale=0.001" in one_line_error(lambda: detector.detect(rgb, depth * 1000))
+    assert "rescale='sometimes'" in one_line_error(
+        lambda: GraspDetector.from_checkpoint(setup["ckpt"], rescale="sometimes"))

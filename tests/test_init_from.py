@@ -1,0 +1,123 @@
+"""Fine-tuning from a checkpoint (`effgrasp.finetune`): ``init_from`` takes the checkpoint's architecture and
+modality, copies its weights exactly, fails in one line on a shape mismatch, starts below a fresh net's loss,
+and ``freeze=encoder`` keeps the encoder fixed.  Runs on the generated `synthetic_root` scenes."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from compose import compose_config
+from hydra.utils import instantiate
+
+from effgrasp.errors import CheckpointError
+from effgrasp.finetune import init_config, load_net_weights, read_checkpoint
+from effgrasp.train import train
+
+TINY = ["data.output_size=48", "data.batch_size=4", "++trainer.limit_val_batches=1", "test=false",
+        "++trainer.limit_test_batches=1", "~callbacks.progress_bar", "trainer.enable_model_summary=false",
+        "logger=csv", "trainer.log_every_n_steps=1", "trainer.precision=32"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Tiny nets on a shared 2-core CPU: one intra-op thread is ~8x faster than two contending ones."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def data(root: Path) -> list[str]:
+    return ["data=synthetic", f"data.root={root / 'train'}", "data.test_root=null", "data.augment=false"]
+
+
+@pytest.fixture(scope="module")
+def pretrained(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A depth-only effgrasp_lite trained for a few epochs on the generated scenes: its last.ckpt."""
+    out = tmp_path_factory.mktemp("pretrained")
+    cfg = compose_config("train", [*data(synthetic_root), *TINY, "model=effgrasp_lite", "data.modality=d",
+                                   "trainer.max_epochs=8", "++trainer.limit_train_batches=3",
+                                   "trainer.check_val_every_n_epoch=8"], out)
+    train(cfg)
+    return out / "checkpoints" / "last.ckpt"
+
+
+def net_weights(path: Path) -> dict[str, torch.Tensor]:
+    return {k[len("net."):]: v for k, v in read_checkpoint(path)["state_dict"].items() if k.startswith("net.")}
+
+
+def test_architecture_and_modality_from_checkpoint_and_exact_weights(synthetic_root: Path, pretrained: Path,
+                                                                     tmp_path: Path) -> None:
+    # the composed default is model=effgrasp (width 1.0), modality rgbd: the checkpoint's replace them
+    cfg = init_config(compose_config("train", [*data(synthetic_root), f"init_from={pretrained}"], tmp_path), [])
+    assert cfg.model.width == 0.25 and cfg.model.in_channels == 1 and cfg.data.modality == "d"
+    net = load_net_weights(instantiate(cfg.model), pretrained)
+    saved = net_weights(pretrained)
+    assert set(saved) == set(net.state_dict())
+    assert all(torch.equal(value, saved[name]) for name, value in net.state_dict().items())
+    # a command-line model.KEY override is applied on top of the checkpoint's model config
+    overrides = ["++model.dropout=0.2"]
+    cfg = init_config(compose_config("train", [*data(synthetic_root), f"init_from={pretrained}", *overrides],
+                                     tmp_path), overrides)
+    assert cfg.model.width == 0.25 and cfg.model.dropout == 0.2
+
+
+def test_mismatch_is_one_line_error(synthetic_root: Path, pretrained: Path, tmp_path: Path) -> None:
+    """data.modality=rgbd on the command line: 4 input channels against the checkpoint's 1."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    args = [*data(synthetic_root), *TINY, f"init_from={pretrained}", "data.modality=rgbd", "trainer.max_epochs=1",
+            f"hydra.run.dir={tmp_path / 'run'}"]
+    result = subprocess.run([sys.executable, "-m", "effgrasp.train", *args], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=300)
+    # (the run's log lines also go to stderr; the error itself is one line, the last, without a traceback)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("effgrasp-train: error:")]
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert "Traceback" not in result.stderr and errors == lines[-1:], result.stderr[-3000:]
+    assert errors[0].startswith("effgrasp-train: error: init_from=")
+    assert "layer down1.0.0.weight has shape (8, 1, 3, 3) in the checkpoint but (8, 4, 3, 3)" in errors[0]
+    with pytest.raises(CheckpointError, match="not found"):
+        read_checkpoint(tmp_path / "missing.ckpt")
+
+
+def first_step_loss(run_dir: Path) -> float:
+    (metrics,) = run_dir.rglob("metrics.csv")
+    with open(metrics) as handle:
+        rows = [row for row in csv.DictReader(handle) if row.get("train/loss_step")]
+    return float(rows[0]["train/loss_step"])
+
+
+def test_finetune_starts_below_scratch(synthetic_root: Path, pretrained: Path, tmp_path: Path) -> None:
+    common = [*data(synthetic_root), *TINY, "model=effgrasp_lite", "data.modality=d", "trainer.max_epochs=1",
+              "++trainer.limit_train_batches=1"]
+    train(compose_config("train", common, tmp_path / "scratch"))
+    train(compose_config("train", [*common, f"init_from={pretrained}"], tmp_path / "tuned"))
+    tuned, scratch = first_step_loss(tmp_path / "tuned"), first_step_loss(tmp_path / "scratch")
+    assert tuned < 0.8 * scratch, (tuned, scratch)
+
+
+def test_freeze_encoder_keeps_encoder_trains_heads(synthetic_root: Path, pretrained: Path, tmp_path: Path) -> None:
+    cfg = compose_config("train", [*data(synthetic_root), *TINY, "trainer.max_epochs=1", f"init_from={pretrained}",
+                                   "++trainer.limit_train_batches=1", "freeze=encoder", "freeze_epochs=1"], tmp_path)
+    train(cfg)
+    # the encoder (BatchNorm statistics included) is the checkpoint's after an epoch frozen; the heads moved
+    before, after = net_weights(pretrained), net_weights(tmp_path / "checkpoints" / "last.ckpt")
+    encoder = [k for k in before if k.split(".")[0] in ("down1", "down2", "convs", "residuals", "rfbm")]
+    assert encoder and all(torch.equal(before[k], after[k]) for k in encoder)
+    assert not torch.equal(before["heads.weight"], after["heads.weight"])
+
+
+@pytest.mark.parametrize("name", ["effgrasp", "effgrasp_lite", "ggcnn2", "grconvnet"])
+def test_every_model_names_an_encoder(name: str) -> None:
+    """``encoder()`` is a proper part of the network that ends before the heads."""
+    net = instantiate(compose_config("train", [f"model={name}", "data.modality=d"]).model)
+    encoder = {id(p) for module in net.encoder() for p in module.parameters()}
+    everything = {id(p) for p in net.parameters()}
+    assert encoder and encoder < everything
+    assert not encoder & {id(p) for p in net.heads.parameters()}

@@ -1,0 +1,222 @@
+"""Domain randomisation of the synthetic scenes (`effgrasp.randomize`, ``generate_scenes(randomize=True)``):
+deterministic by seed, every knob changes what it should, labels stay on the objects under camera and table
+tilt, and the Jacquard reader reads the sensor depth with its inpainting.  Scenes are generated here."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pybullet
+import pytest
+import tifffile
+import yaml
+
+from effgrasp.pybullet_scene import Camera, Gripper, Table, add_object, connect, render, reset_world
+from effgrasp.randomize import Randomization, draw, sensor_depth
+from effgrasp.synth import generate_scenes, read_grasps
+
+REPO = Path(__file__).resolve().parents[1]
+RES = 160
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return generate_scenes(tmp_path_factory.mktemp("random"), 3, res=RES, seed=21, randomize=True, progress=False)
+
+
+def test_deterministic_by_seed_and_every_value_stored(scenes: list[Path], tmp_path: Path) -> None:
+    again = generate_scenes(tmp_path / "again", 3, res=RES, seed=21, randomize=True, progress=False)
+    other = generate_scenes(tmp_path / "other", 3, res=RES, seed=22, randomize=True, progress=False)
+    first = _hashes(scenes[0].parent)
+    assert len(first) == 18 and first == _hashes(again[0].parent)  # 6 files a scene, stereo depth included
+    assert set(first.values()).isdisjoint(_hashes(other[0].parent).values())
+    for directory in scenes:
+        scene = json.loads((directory / "scene.json").read_text())
+        drawn = scene["randomization"]
+        assert set(drawn) == {"camera", "table", "objects", "distractors", "sensor", "rgb"}
+        assert scene["table"] == drawn["table"]
+        camera = Camera.from_dict(scene["camera"])
+        assert not camera.top_down and list(camera.principal_offset) == drawn["camera"]["principal_offset"]
+        # the camera is where the drawn distance and tilt put it
+        assert math.dist(camera.eye, camera.target) == pytest.approx(drawn["camera"]["distance"], rel=1e-9)
+
+
+def test_fixed_camera_when_off(tmp_path: Path) -> None:
+    (directory,) = generate_scenes(tmp_path, 1, res=RES, seed=21, progress=False)
+    scene = json.loads((directory / "scene.json").read_text())
+    assert "randomization" not in scene and "table" not in scene and "look_at" not in scene["camera"]
+    assert not list(directory.glob("*stereo_depth.tiff"))
+
+
+def test_config_node_mirrors_the_dataclass() -> None:
+    node = yaml.safe_load((REPO / "conf" / "synth.yaml").read_text())
+    assert node["randomize"] is False
+    assert Randomization.from_dict(node["randomization"]) == Randomization()
+    assert set(node["randomization"]) == set(Randomization().to_dict())
+    with pytest.raises(TypeError, match="unknown randomization keys"):
+        Randomization.from_dict({"fov": [1, 2]})
+
+
+def _step_depth() -> np.ndarray:
+    """A plane at 1 m with a 0.9 m box in the middle: one depth discontinuity around the box."""
+    depth = np.full((120, 120), 1.0, dtype=np.float32)
+    depth[40:80, 40:80] = 0.9
+    return depth
+
+
+SENSOR = {"sigma0": 0.001, "sigma2": 0.002, "quant_step2": 0.001, "edge_drop": 1.0, "edge_dilate_px": 1,
+          "holes": 0, "hole_radius_px": 3.0, "edge_jump_m": 0.004, "edge_rel": 0.01}
+
+
+def test_sensor_holes_at_discontinuities_and_random_holes() -> None:
+    depth = _step_depth()
+    noisy = sensor_depth(depth, SENSOR, np.random.default_rng(0))
+    missing = noisy == 0
+    edge = np.zeros(depth.shape, bool)
+    edge[38:82, 38:82] = True
+    edge[42:78, 42:78] = False  # the band within 2 px of the box outline
+    assert missing[edge].mean() > 0.5 and not missing[~edge].any()
+    holes = sensor_depth(depth, {**SENSOR, "edge_drop": 0.0, "holes": 10}, np.random.default_rng(0)) == 0
+    assert 10 <= holes.sum() < 10 * math.pi * 3.5 ** 2
+    flat = np.full((120, 120), 1.0, dtype=np.float32)
+    assert not (sensor_depth(flat, SENSOR, np.random.default_rng(0)) == 0).any()  # no discontinuity, no holes
+
+
+def test_sensor_noise_only_on_valid_pixels_grows_with_distance_and_is_quantised() -> None:
+    rng = np.random.default_rng(1)
+    spreads = []
+    for z in (0.5, 2.0):
+        depth = np.full((200, 200), z, dtype=np.float32)
+        noisy = sensor_depth(depth, {**SENSOR, "quant_step2": 1e-6}, rng)
+        assert (noisy > 0).all()
+        spreads.append(float(np.std(noisy - z)))
+        assert spreads[-1] == pytest.approx(SENSOR["sigma0"] + SENSOR["sigma2"] * z * z, rel=0.1)
+    assert spreads[1] > 2 * spreads[0]
+    noisy = sensor_depth(np.full((50, 50), 1.5, np.float32), SENSOR, rng).astype(np.float64)
+    step = SENSOR["quant_step2"] * 1.5 ** 2
+    assert np.allclose(noisy / step, np.round(noisy / step), atol=1e-2)
+    # on generated scenes: holes are 0, everywhere else the sensor depth is the perfect one plus noise
+    holes = np.zeros((4, 4))
+    assert sensor_depth(holes.astype(np.float32) + 1.0, SENSOR, rng).shape == holes.shape
+
+
+def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
+    for directory in scenes:
+        prefix = directory / f"0_{directory.name}_"
+        perfect = tifffile.imread(f"{prefix}perfect_depth.tiff")
+        stereo = tifffile.imread(f"{prefix}stereo_depth.tiff")
+        valid = stereo > 0
+        assert 0.0 < (~valid).mean() < 0.2 and np.isfinite(stereo).all()
+        error = np.abs(stereo - perfect)[valid]
+        assert np.median(error) > 1e-5 and np.percentile(error, 99) < 0.03
+        # the mask outline (an object edge in depth) loses pixels far more often than the open table
+        mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
+        outline = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > cv2.erode(
+            mask.astype(np.uint8), np.ones((3, 3), np.uint8))
+        assert (~valid)[outline].mean() > 3 * (~valid)[~outline].mean()
+
+
+def test_reader_inpaints_the_sensor_depth(scenes: list[Path]) -> None:
+    from effgrasp.data.jacquard import JacquardDataset
+
+    root = scenes[0].parent
+    stereo = JacquardDataset(root, output_size=RES, modality="d", depth="stereo", cache=None)
+    perfect = JacquardDataset(root, output_size=RES, modality="d", depth="perfect", cache=None)
+    assert len(stereo) == 3
+    a, b = stereo[0]["image"], perfect[0]["image"]
+    assert a.shape == b.shape and bool(a.isfinite().all()) and not bool((a == b).all())
+
+
+def test_camera_scale_changes_object_size_in_pixels(tmp_path: Path) -> None:
+    """Same seed, everything else equal: 3x the image scale gives 3x the object's side and the openings."""
+    ranges = replace(Randomization(), objects=(1, 1), extent=(0.06, 0.06), distractors=(0, 0))
+    sizes, openings = [], []
+    for scale in (400.0, 1200.0):
+        (directory,) = generate_scenes(tmp_path / str(scale), 1, res=300, seed=3, randomize=True, progress=False,
+                                       randomization=replace(ranges, px_per_m=(scale, scale)))
+        mask = cv2.imread(str(directory / f"0_{directory.name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+        sizes.append(math.sqrt(mask.sum()))
+        openings.append(float(np.median(read_grasps(directory / f"0_{directory.name}_grasps.txt")[:, 3])))
+    assert sizes[1] / sizes[0] == pytest.approx(3.0, rel=0.2)
+    assert openings[1] / openings[0] == pytest.approx(3.0, rel=0.25)
+
+
+def test_scale_range_covers_cornell_and_jacquard_openings() -> None:
+    """At 300², a 2.5-8.5 cm opening spans 6 px (Jacquard's 10th percentile) to beyond 53 px and Cornell's 25."""
+    low, high = Randomization().px_per_m
+    assert 0.025 * low <= 6 and 0.085 * high >= 100 and 0.025 * low <= 25 <= 0.085 * high
+    drawn = [draw(np.random.default_rng(i), Randomization(), 300) for i in range(200)]
+    scales = np.array([d["camera"]["px_per_m"] for d in drawn])
+    assert scales.min() < 250 and scales.max() > 1400
+    assert all(0.0 <= d["camera"]["tilt_deg"] <= 5.0 and d["table"]["tilt_deg"] <= 2.0 for d in drawn)
+
+
+def test_labels_on_objects_and_fingers_free_under_tilt(tmp_path: Path) -> None:
+    """Camera 5° and table 2° off: grasp centres lie on the mask, and at both finger positions (2 px beyond
+    the opening) the surface, measured from the tilted table, lies below the fingertips."""
+    ranges = replace(Randomization(), tilt_deg=(5.0, 5.0), table_tilt_deg=(2.0, 2.0), distractors=(0, 0))
+    directories = generate_scenes(tmp_path, 3, res=RES, seed=8, randomize=True, progress=False,
+                                  randomization=ranges)
+    for directory in directories:
+        prefix = directory / f"0_{directory.name}_"
+        scene = json.loads((directory / "scene.json").read_text())
+        camera, table, gripper = (Camera.from_dict(scene["camera"]), Table.from_dict(scene["table"]),
+                                  Gripper.from_dict(scene["gripper"]))
+        depth = tifffile.imread(f"{prefix}perfect_depth.tiff")
+        mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
+        grasps = read_grasps(f"{prefix}grasps.txt")
+
+        def height(points: np.ndarray, camera: Camera = camera, table: Table = table,
+                   depth: np.ndarray = depth) -> np.ndarray:
+            col = np.clip(np.rint(points[:, 0]).astype(int), 0, RES - 1)
+            row = np.clip(np.rint(points[:, 1]).astype(int), 0, RES - 1)
+            world = camera.back_project(col, row, depth[row, col])
+            return (world - table.origin) @ table.rotation[:, 2]
+
+        centres = grasps[:, :2]
+        col, row = np.clip(np.rint(centres).astype(int), 0, RES - 1).T
+        assert mask[row, col].mean() > 0.95
+        direction = np.stack([np.cos(grasps[:, 2]), -np.sin(grasps[:, 2])], axis=1)
+        tip = np.maximum(height(centres) - gripper.finger_depth, gripper.min_height)
+        for sign in (-1.0, 1.0):
+            finger = centres + sign * direction * (grasps[:, 3:4] / 2 + 2.0)
+            assert (height(finger) < tip + 0.003).mean() > 0.9
+
+
+def test_camera_projection_matches_the_renderer_with_tilt_and_principal_point() -> None:
+    client, _ = connect()
+    try:
+        for camera in (Camera(), Camera(look_at=(0.03, -0.02, 0.0), principal_offset=(7.0, -5.0))):
+            reset_world(client)
+            box = add_object(client, dict(kind="box", half_extents=[0.005] * 3, mass=0.0, position=[0.05, 0.03, 0.2],
+                                          orientation=[0, 0, 0, 1]))
+            _, depth, segmentation = render(client, camera)
+            rows, cols = np.nonzero(segmentation == box)
+            u, v, z = camera.project(np.array([[0.05, 0.03, 0.205]]))[0]
+            assert abs(cols.mean() - u) < 1.0 and abs(rows.mean() - v) < 1.0
+            assert float(np.median(depth[rows, cols])) == pytest.approx(z, abs=1e-3)
+            plane = camera.back_project(np.array(10), np.array(150), np.array(depth[150, 10]))
+            assert abs(plane[2]) < 1e-4
+    finally:
+        pybullet.disconnect(client)
+
+
+def test_unknown_randomization_key_is_a_config_error() -> None:
+    from compose import compose_config
+
+    from effgrasp.errors import ConfigError
+    from effgrasp.synth import synth
+
+    with pytest.raises(ConfigError, match="unknown randomization keys"):
+        synth(compose_config("synth", ["+randomization.foo=1", "scenes=1", "out=unused"]))
