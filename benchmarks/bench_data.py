@@ -4,9 +4,10 @@ The reference loader is written the way GG-CNN / GR-ConvNet load Cornell: every 
 and TIFF again (imageio / tifffile), rotates and zooms the images with ``skimage.transform`` (rotate
 about the crop centre, crop, zoom by cropping and resizing, resize to the output), moves the rectangles
 point by point, and rasterises the central third of each rectangle with ``skimage.draw.polygon`` in a
-per-rectangle Python loop (the GG-CNN target).  Ours: one ``cv2.warpAffine`` per image, vectorised
-polygon transform, the project's encoder, optionally the decoded-array cache.  All on one thread, on
-the real sample files, in the same run.
+per-rectangle Python loop (the GG-CNN target).  Ours: the train transform of
+:mod:`effgrasp.data.transforms` (albumentations flip / affine / crop and the photometric part: rgb
+jitter, depth noise and holes), the polygon corners as keypoints, the project's encoder, optionally the
+decoded-array cache.  All on one thread, on the real sample files, in the same run.
 
 Usage: ``python benchmarks/bench_data.py [--root ../shared/data/cornell] [--passes 3]``
 """
@@ -170,10 +171,11 @@ def measure(root: Path | None = None, passes: int = 3) -> dict[str, dict]:
 
 
 def stage_breakdown(dataset: CornellDataset, passes: int) -> dict[str, float]:
-    """ms/sample of the stages of ``dataset[i]`` with a warm cache: read, warp, normalise, encode."""
+    """ms/sample of the stages of ``dataset[i]`` with a warm cache: read, augment (geometry and photometric),
+    normalise, encode."""
     for index in range(len(dataset)):
         dataset[index]
-    totals = dict.fromkeys(("read (cache)", "warp", "normalise", "encode"), 0.0)
+    totals = dict.fromkeys(("read (cache)", "augment", "normalise", "encode"), 0.0)
     for epoch in range(passes):
         for index in range(len(dataset)):
             t0 = time.perf_counter()

@@ -780,6 +780,8 @@ def randomized_records(rng: np.random.Generator, values: dict[str, Any], family:
     placed: list[dict[str, Any]] = []
     for index, record in enumerate(records):
         size = _record_extent(record)
+        if not math.isfinite(size):  # random_urdfs 168's mesh has NaN vertices: never place it
+            continue
         reach = max(0.42 * half_view - size / 2.0, 0.0)
         for _ in range(20):
             x, y = (float(v) for v in rng.uniform(-reach, reach, size=2))

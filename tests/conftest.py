@@ -43,3 +43,15 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
         generate_scenes(root / objects, scenes, res=SYNTH_RES, seed=seed, objects=objects, progress=False)
     return root
 
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_intra_op_thread():
+    """Tests run tiny nets: one intra-op thread beats two on this 2-core CPU (about 8x when the other core is
+    busy), and keeps the suite's time stable. Subprocess CLIs keep torch's default."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

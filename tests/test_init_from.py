@@ -24,15 +24,6 @@ TINY = ["data.output_size=48", "data.batch_size=4", "++trainer.limit_val_batches
         "logger=csv", "trainer.log_every_n_steps=1", "trainer.precision=32"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny nets on a shared 2-core CPU: one intra-op thread is ~8x faster than two contending ones."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def data(root: Path) -> list[str]:
     return ["data=synthetic", f"data.root={root / 'train'}", "data.test_root=null", "data.augment=false"]
 

@@ -15,6 +15,7 @@ val_fraction: 0.1
 seed: ${seed}
 batch_size: 8
 num_workers: 0
+photometric: true  # with augment: rgb brightness/contrast/hue, depth noise and holes
 augment: false
 cache: memory
 cache_dir: null

@@ -17,6 +17,7 @@ val_fraction: 0.15
 seed: ${seed}
 batch_size: 8
 num_workers: 0
+photometric: true  # with augment: rgb brightness/contrast/hue, depth noise and holes
 augment: true
 cache: memory
 cache_dir: null

@@ -46,10 +46,11 @@ class GraspDataset(Dataset):
         modality: ``"d"``, ``"rgb"`` or ``"rgbd"`` (channels ``[d, r, g, b]``).
         representation: callable ``(polygons (N, 4, 2) tensor, (S, S)) -> dict(q, cos, sin, width)`` of
             ``(S, S)`` tensors; ``None`` → ``effgrasp.representation.GaussianEncoder()``.
-        augment: random zoom / rotation / flip / translation (:mod:`effgrasp.data.transforms`).
+        augment: random zoom / rotation / flip / translation (:mod:`effgrasp.data.transforms`, albumentations).
         cache: ``"memory"``, ``"disk"`` or ``None`` (:mod:`effgrasp.data.cache`).
         cache_dir: folder of the disk cache.
-        seed: seed of the augmentation (item ``i`` at epoch ``e`` uses ``default_rng([seed, e, i])``).
+        seed: seed of the augmentation (item ``i`` at epoch ``e`` draws from ``SeedSequence([seed, e, i])``).
+        photometric: with ``augment``, also rgb colour jitter and depth noise / holes (never without it).
 
     Indexing: ``ds[i]`` (uses ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` returns the training item
     ``{"image": (C, S, S), "q", "cos", "sin", "width": (1, S, S) float32, "polygons": (N, 4, 2) float32
@@ -71,6 +72,7 @@ class GraspDataset(Dataset):
         seed: int = 0,
         crop: str = "center",
         crop_size: int | None = None,
+        photometric: bool = True,
     ) -> None:
         if modality not in MODALITY_CHANNELS:
             raise ValueError(f"modality must be one of {sorted(MODALITY_CHANNELS)}, got {modality!r}")
@@ -88,7 +90,7 @@ class GraspDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.cache = ArrayCache(cache, cache_dir)
-        self.transform = SampleTransform(output_size, crop_size, crop, augment, seed)
+        self.transform = SampleTransform(output_size, crop_size, crop, augment, seed, photometric=photometric)
         self.stats: dict[str, int] = {}
         records = self._discover()
         if not records:

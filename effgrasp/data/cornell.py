@@ -110,7 +110,7 @@ class CornellDataset(GraspDataset):
     """Cornell Grasping Dataset reader (see the module docstring for layout and object ids).
 
     Args (shared, see :class:`effgrasp.data.base.GraspDataset`): ``root, output_size, modality,
-    representation, augment, cache, cache_dir, seed``.
+    representation, augment, cache, cache_dir, seed, photometric``.
     Args (Cornell):
         crop: ``"center"`` (label-free eval crop) or ``"gt_center"`` (legacy; centres the crop on the mean
             ground-truth grasp centre, which LEAKS LABELS — only to reproduce GG-CNN/GR-ConvNet numbers).
@@ -140,11 +140,12 @@ class CornellDataset(GraspDataset):
         crop: str = "center",
         crop_size: int = 480,
         run_threshold: float = RUN_THRESHOLD,
+        photometric: bool = True,
     ) -> None:
         self.run_threshold = run_threshold
         self.object_source = ""
         super().__init__(
-            root, output_size, modality, representation, augment, cache, cache_dir, seed, crop, crop_size
+            root, output_size, modality, representation, augment, cache, cache_dir, seed, crop, crop_size, photometric
         )
 
     def _discover(self) -> list[SampleRecord]:

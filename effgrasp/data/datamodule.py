@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
-SPLITS = ("image", "object", "all")
+from effgrasp.data.sample import SPLIT_KINDS
+
 PARTS = ("train", "val", "test", "all")
 
 
@@ -131,8 +132,8 @@ def split_indices(
         groups: object id of every sample (used by ``split="object"``).
         hold_out_test: hold fold ``fold`` out as test; ``False`` leaves test empty (separate test data).
     """
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if split not in SPLIT_KINDS:
+        raise ValueError(f"split must be one of {SPLIT_KINDS}, got {split!r}")
     n = len(groups)
     parts: dict[str, list[int]] = {"train": [], "val": [], "test": [], "all": list(range(n))}
     if split == "all":
@@ -172,6 +173,7 @@ class GraspDataModule(L.LightningDataModule):
             :func:`split_indices`.
         batch_size, num_workers: of every loader.
         augment: augmentation of the train part (val / test / all never augment).
+        photometric: with ``augment``, also rgb colour jitter and depth noise / holes in the train part.
             ``cache="memory"`` with ``num_workers > 0``: every worker decodes and keeps its own copy (the
             workers are persistent, so it lasts across epochs); ``"disk"`` shares one cache across workers
             and runs.  In the main process the train and eval readers share one memory cache.
@@ -196,10 +198,11 @@ class GraspDataModule(L.LightningDataModule):
         cache: str | None = "memory",
         cache_dir: str | Path | None = None,
         test_root: str | Path | None = None,
+        photometric: bool = True,
     ) -> None:
         super().__init__()
-        if split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if split not in SPLIT_KINDS:
+            raise ValueError(f"split must be one of {SPLIT_KINDS}, got {split!r}")
         self.dataset_factory = dataset
         self.root = root
         self.modality = modality
@@ -213,6 +216,7 @@ class GraspDataModule(L.LightningDataModule):
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.augment = augment
+        self.photometric = photometric
         self.cache = cache
         self.cache_dir = cache_dir
         self.test_root = test_root
@@ -231,6 +235,7 @@ class GraspDataModule(L.LightningDataModule):
                 cache=self.cache,
                 cache_dir=self.cache_dir,
                 seed=self.seed,
+                photometric=self.photometric and augment,
             )
             other = self._datasets.get(not augment)
             if other is not None and hasattr(other, "cache"):
@@ -257,6 +262,7 @@ class GraspDataModule(L.LightningDataModule):
                 cache=self.cache,
                 cache_dir=self.cache_dir,
                 seed=self.seed,
+                photometric=False,
             )
         return self._test_dataset
 

@@ -42,7 +42,7 @@ class JacquardDataset(GraspDataset):
     """Jacquard reader (see the module docstring for the layout and the angle sign).
 
     Args (shared, see :class:`effgrasp.data.base.GraspDataset`): ``root, output_size, modality,
-    representation, augment, cache, cache_dir, seed``.
+    representation, augment, cache, cache_dir, seed, photometric``.
     Args (Jacquard):
         depth: ``"perfect"`` (rendered) or ``"stereo"`` (simulated stereo, with holes, which are
             inpainted) depth file.
@@ -69,12 +69,13 @@ class JacquardDataset(GraspDataset):
         seed: int = 0,
         depth: str = "perfect",
         crop_size: int | None = None,
+        photometric: bool = True,
     ) -> None:
         if depth not in DEPTH_KINDS:
             raise ValueError(f"depth must be one of {DEPTH_KINDS}, got {depth!r}")
         self.depth_kind = depth
         super().__init__(
-            root, output_size, modality, representation, augment, cache, cache_dir, seed, "center", crop_size
+            root, output_size, modality, representation, augment, cache, cache_dir, seed, "center", crop_size, photometric
         )
 
     def _discover(self) -> list[SampleRecord]:

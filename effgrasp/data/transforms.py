@@ -1,33 +1,62 @@
-"""Sample transforms: one affine map (2×3) applied to the images AND the grasp polygons together.
+"""Sample transforms: the fixed eval crop/resize, and the albumentations train-time augmentation.
 
 Coordinates are pixels with integer values at pixel centres (OpenCV's convention); ``x`` the column,
-``y`` the row.  A transform is the composition, as 3×3 homogeneous matrices acting on column vectors
-``(x, y, 1)`` of *source* pixels, of
+``y`` the row.  Matrices are 3×3 homogeneous maps acting on column vectors ``(x, y, 1)`` of *source* pixels.
 
-1. the fixed, label-free eval crop/resize (:func:`crop_resize_matrix`): a square of side ``crop_size``
-   centred on the image centre, resized to ``output_size``² (Cornell: 480 → 300; Jacquard: the whole
-   square image → 300), and, when ``augment`` is on,
-2. a random part in the output frame (:func:`random_output_matrix`): zoom in by ``1/z`` with
-   ``z ~ U(0.5, 1.0)`` (the GG-CNN zoom), rotation by any angle ``φ ~ U(-π, π)``, a horizontal flip with
-   probability ½ (with rotation by any angle this also covers vertical flips) and a translation of up
-   to ``max_translation · output_size`` per axis, all about the output centre.
+**Eval** (``augment=False``): one ``cv2.warpAffine`` by :func:`crop_resize_matrix`, a square of side
+``crop_size`` centred on the image centre (label-free), resized to ``output_size``² (Cornell: 480 → 300;
+Jacquard: the whole square image → 300); rgb and depth bilinear with replicated borders, masks nearest with
+a zero border.  Where the map shrinks the image by more than 2× (Jacquard: 1024 → 300), rgb and depth are
+first reduced with ``cv2.resize(INTER_AREA)`` to twice the final scale (:func:`prescale_matrix`), so that
+bilinear sampling does not alias.
 
-Images are warped by ``cv2.warpAffine``: rgb and depth bilinear with replicated borders, masks nearest
-with a zero border.  Where the map shrinks the image by more than 2× (Jacquard: 1024 → 300), rgb and depth
-are first reduced with ``cv2.resize(INTER_AREA)`` to twice the final scale and the matrix adjusted, so
-that bilinear sampling does not alias (:func:`prescale_matrix`).  Polygon vertices go through the
-same matrix; a grasp whose centre (the mean of its four vertices) falls outside the output image
-(``[-½, S-½)`` per axis) is dropped.  Randomness comes from ``numpy.random.default_rng([seed, epoch,
-index])``, so the same (seed, epoch, index) gives the same item in any process or worker.
+**Train** (``augment=True``): one ``albumentations.Compose`` on a *canvas* — the source image (for the
+legacy ``gt_center`` crop, the largest window of it centred on the crop centre), first resized with
+``cv2.resize`` to ``resolution`` canvas pixels per output pixel (bilinear; area below ½, as the eval path)
+— with the polygon corners as keypoints (``KeypointParams("xy", remove_invisible=False)``):
+
+1. ``HorizontalFlip`` with probability ½ (with rotation by any angle this also covers vertical flips);
+2. ``Affine`` about the canvas centre (= the crop centre): magnification ``m ~ U(1/z_max, 1/z_min)`` with
+   ``zoom_range = (z_min, z_max) = (0.5, 1)`` (the crop covers a fraction ``1/m`` of the eval crop, as in
+   GG-CNN), rotation ``φ ~ U(-180°, 180°)``, integer translation up to ``max_translation`` of the crop side
+   per axis; bilinear with a replicated border for rgb, depth and mask (depth outside the image repeats the
+   nearest edge value: no fake near/far values, as before);
+3. ``CenterCrop`` to the eval crop and, when the canvas is not at the output scale, ``Resize`` to
+   ``output_size``² (albumentations scales keypoints as ``x·r``, pixel edges, while ``cv2.resize`` maps
+   pixel centres, so ``½(r - 1)`` is added to the keypoints afterwards);
+4. with ``photometric``: rgb ``RandomBrightnessContrast`` and ``HueSaturationValue``.
+
+Depth and the object mask are mask-type targets (the colour jitter leaves them alone), both bilinear; the
+mask is resampled as a 0..1 fraction and thresholded at ½.  The source → output matrix of the item is
+recovered from three reference keypoints that go through the same pipeline.  Then, with ``photometric``,
+depth gets Gaussian noise of ``depth_noise`` metres where it is valid (finite and > 0; albumentations'
+``GaussNoise`` clips float images to [0, 1], so :func:`add_depth_noise` draws it with OpenCV) and
+``CoarseDropout`` holes set to 0, which :func:`effgrasp.data.files.inpaint_depth` fills as the readers fill
+sensor holes — no NaN or 0 reaches the network.
+
+In both paths a grasp whose centre (the mean of its four vertices) falls outside the output image
+(``[-½, S-½)`` per axis) is dropped.  Randomness: ``numpy.random.SeedSequence([seed, epoch, index])`` seeds
+one random stream for the whole pipeline (:func:`reseed`), the depth noise and the holes, so the same
+(seed, epoch, index) gives the same item, byte for byte, in any process or worker.
+
+Differences from the hand-written warp this replaces (same ranges): the magnification is uniform in
+``[1/z_max, 1/z_min]`` (it was ``1/U(z_min, z_max)``), translations are whole canvas pixels, the images are
+resampled twice (the resize to the canvas, then the affine; at the default ``resolution=1`` the largest zoom
+magnifies the output-scale canvas 2×, slightly softer than one warp from the source), and the mask is
+bilinear-thresholded with a replicated border (it was nearest with a zero border).
 """
 
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass
 
+import albumentations as A
 import cv2
 import numpy as np
+
+from effgrasp.data.files import inpaint_depth
 
 CROP_MODES = ("center", "gt_center")
 
@@ -66,41 +95,6 @@ def crop_resize_matrix(
             [0.0, 0.0, 1.0],
         ]
     )
-
-
-def random_output_matrix(
-    rng: np.random.Generator,
-    output_size: int,
-    zoom_range: tuple[float, float] = (0.5, 1.0),
-    max_translation: float = 0.1,
-    rotate: bool = True,
-    flip: bool = True,
-) -> np.ndarray:
-    """3×3 random similarity of the output frame: zoom, rotation, flip and translation about its centre.
-
-    Args:
-        rng: the generator all draws come from (in a fixed order: zoom, angle, flip, tx, ty).
-        output_size: side ``S``; the centre is ``((S-1)/2, (S-1)/2)``.
-        zoom_range: ``z`` is drawn from ``U(*zoom_range)``; the image is magnified by ``1/z`` (the crop
-            covers a fraction ``z`` of the eval crop, as in GG-CNN).
-        max_translation: the shift of each axis is drawn from ``U(-t, t)·S``.
-        rotate: rotate by ``φ ~ U(-π, π)``.
-        flip: mirror left-right with probability ½.
-    """
-    zoom = rng.uniform(*zoom_range)
-    angle = rng.uniform(-math.pi, math.pi)
-    mirrored = rng.uniform() < 0.5
-    shift = rng.uniform(-max_translation, max_translation, size=2) * output_size
-    centre = (output_size - 1) / 2.0
-    magnify = 1.0 / zoom
-    cos_a, sin_a = (math.cos(angle), math.sin(angle)) if rotate else (1.0, 0.0)
-    linear = magnify * np.array([[cos_a, sin_a], [-sin_a, cos_a]])  # counter-clockwise as seen
-    if flip and mirrored:
-        linear = linear @ np.diag([-1.0, 1.0])
-    matrix = np.eye(3)
-    matrix[:2, :2] = linear
-    matrix[:2, 2] = np.array([centre, centre]) + shift - linear @ np.array([centre, centre])
-    return matrix
 
 
 def prescale_matrix(
@@ -158,8 +152,42 @@ class WarpedSample:
     matrix: np.ndarray
 
 
+def translation(dx: float, dy: float) -> np.ndarray:
+    """The ``(3, 3)`` matrix of a shift by ``(dx, dy)`` pixels."""
+    return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+
+
+def canvas_window(image_shape: tuple[int, int], centre: tuple[float, float]) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)``: the largest window of the image whose centre is ``centre`` rounded to ½ px.
+
+    For the image centre (the label-free crop) this is the whole image.
+    """
+    bounds = []
+    for value, size in zip(centre, image_shape[::-1], strict=True):
+        rounded = round(2.0 * float(value)) / 2.0
+        half = min(rounded + 0.5, size - 0.5 - rounded)
+        bounds.append((int(round(rounded + 0.5 - half)), int(round(rounded + 0.5 + half))))
+    (x0, x1), (y0, y1) = bounds
+    return x0, y0, x1, y1
+
+
+def _seeds(seed: int, epoch: int, index: int) -> tuple[int, int, int]:
+    """Three independent 32-bit seeds (the pipeline, depth noise, depth holes) of ``(seed, epoch, index)``."""
+    state = np.random.SeedSequence([int(seed), int(epoch), int(index)]).generate_state(3)
+    return int(state[0]), int(state[1]), int(state[2])
+
+
+def reseed(pipeline: A.Compose, seed: int) -> None:
+    """Make ``pipeline`` draw from ONE stream seeded by ``seed``, shared by all its transforms in order.
+
+    (``Compose.set_random_seed`` gives every transform its own generator with the *same* seed, so that,
+    e.g., the flip's coin and the affine's first draw would be the same number.)
+    """
+    pipeline.set_random_state(np.random.default_rng(seed), random.Random(seed))
+
+
 class SampleTransform:
-    """The eval crop/resize, optionally followed by random augmentation, of a sample's arrays and polygons.
+    """The eval crop/resize, or the random (albumentations) augmentation, of a sample's arrays and polygons.
 
     Args:
         output_size: side ``S`` of the output image, pixels.
@@ -168,9 +196,22 @@ class SampleTransform:
             on the mean of the ground-truth grasp centres — the legacy GG-CNN/GR-ConvNet Cornell crop.  It
             LEAKS LABELS into the input (the object always sits in the middle of the test image); use it
             only to reproduce the anchors' numbers.
-        augment: add the random part (:func:`random_output_matrix`).
-        seed: base seed of the per-item generator ``default_rng([seed, epoch, index])``.
-        zoom_range, max_translation, rotate, flip: see :func:`random_output_matrix`.
+        augment: random geometry (and, with ``photometric``, colour and depth noise) instead of the eval map.
+        seed: base seed; item ``index`` at ``epoch`` draws from ``SeedSequence([seed, epoch, index])``.
+        zoom_range: ``(z_min, z_max)``; the crop covers a fraction ``z`` of the eval crop (magnification
+            ``1/z``, drawn uniform in ``[1/z_max, 1/z_min]``).
+        max_translation: largest shift per axis, a fraction of the crop (= of the output) side.
+        rotate: rotate by any angle ``U(-180°, 180°)``.
+        flip: mirror left-right with probability ½.
+        photometric: with ``augment``, jitter rgb and perturb depth (never without ``augment``).
+        brightness, contrast: ``RandomBrightnessContrast`` limits (fractions of 255 and of the contrast).
+        hue, saturation: ``HueSaturationValue`` shift limits (OpenCV uint8 hue units of 2°, and 0..255).
+        depth_noise: standard deviation of the Gaussian depth noise, metres.
+        depth_holes: largest number of rectangular depth holes per item (0: none).
+        hole_size: largest hole side, output pixels.
+        resolution: canvas pixels per output pixel of the image the random affine resamples (at most the
+            source's own): 1 (default) warps at the output scale, the cheapest; 2 keeps the source's detail
+            under the largest zoom, at up to 4× the pixels to warp (see the module docstring).
     """
 
     def __init__(
@@ -184,6 +225,15 @@ class SampleTransform:
         max_translation: float = 0.1,
         rotate: bool = True,
         flip: bool = True,
+        photometric: bool = True,
+        brightness: float = 0.2,
+        contrast: float = 0.2,
+        hue: float = 5.0,
+        saturation: float = 15.0,
+        depth_noise: float = 0.002,
+        depth_holes: int = 4,
+        hole_size: int = 8,
+        resolution: float = 1.0,
     ) -> None:
         if crop not in CROP_MODES:
             raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
@@ -196,22 +246,29 @@ class SampleTransform:
         self.max_translation = max_translation
         self.rotate = rotate
         self.flip = flip
+        self.photometric = photometric
+        self.resolution = float(resolution)
+        self.depth_noise = float(depth_noise)
+        self._jitter = dict(brightness=brightness, contrast=contrast, hue=hue, saturation=saturation)
+        self._pipelines: dict[tuple[int, int, int, bool], A.Compose] = {}
+        self._depth_holes = A.Compose(
+            [
+                A.CoarseDropout(
+                    num_holes_range=(1, max(1, depth_holes)),
+                    hole_height_range=(2, max(2, hole_size)),
+                    hole_width_range=(2, max(2, hole_size)),
+                    fill=0.0,
+                    p=0.5 if depth_holes > 0 else 0.0,
+                )
+            ]
+        )
 
-    def matrix(
-        self, image_shape: tuple[int, int], polygons: np.ndarray, index: int, epoch: int = 0
-    ) -> np.ndarray:
-        """The ``(3, 3)`` source → output matrix for item ``index`` at ``epoch``."""
+    def matrix(self, image_shape: tuple[int, int], polygons: np.ndarray) -> np.ndarray:
+        """The ``(3, 3)`` eval source → output matrix (the crop/resize; no random part)."""
         centre = None
         if self.crop == "gt_center" and len(polygons):
             centre = tuple(polygon_centres(polygons).mean(axis=0))
-        matrix = crop_resize_matrix(image_shape, self.output_size, self.crop_size, centre)
-        if self.augment:
-            rng = np.random.default_rng([self.seed, epoch, index])
-            random_part = random_output_matrix(
-                rng, self.output_size, self.zoom_range, self.max_translation, self.rotate, self.flip
-            )
-            matrix = random_part @ matrix
-        return matrix
+        return crop_resize_matrix(image_shape, self.output_size, self.crop_size, centre)
 
     def __call__(
         self,
@@ -224,29 +281,183 @@ class SampleTransform:
     ) -> WarpedSample:
         """Warp the arrays (each ``(H, W, ...)`` or None) and map the polygons ``(N, 4, 2)`` source px."""
         reference = next(a for a in (rgb, depth, mask) if a is not None)
-        matrix = self.matrix(reference.shape[:2], polygons, index, epoch)
+        matrix = self.matrix(reference.shape[:2], polygons)
+        if self.augment:
+            return self._augmented(rgb, depth, mask, polygons, matrix, _seeds(self.seed, epoch, index))
         size = (self.output_size, self.output_size)
-        affine = matrix[:2].astype(np.float64)
         reduced_matrix, reduced_size = prescale_matrix(matrix, reference.shape[:2])
-        reduced_affine = reduced_matrix[:2].astype(np.float64)
-        rgb_out = depth_out = mask_out = None
+        warped: dict[str, np.ndarray | None] = {"rgb": None, "depth": None, "mask": None}
         for name, image in (("rgb", rgb), ("depth", depth)):
-            if image is None:
-                continue
-            if reduced_size is not None:
-                image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
-            warped = cv2.warpAffine(
-                image, reduced_affine, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-            )
-            if name == "rgb":
-                rgb_out = warped
-            else:
-                depth_out = warped
+            if image is not None:
+                if reduced_size is not None:
+                    image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
+                warped[name] = cv2.warpAffine(
+                    image, reduced_matrix[:2], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+                )
         if mask is not None:
-            mask_out = cv2.warpAffine(
-                mask, affine, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+            warped["mask"] = cv2.warpAffine(
+                mask, matrix[:2], size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
             )
         moved = apply_matrix(polygons.reshape(-1, 2), matrix).reshape(-1, 4, 2)
+        return self._keep_inside(warped, moved, matrix)
+
+    def _keep_inside(self, arrays: dict, moved: np.ndarray, matrix: np.ndarray) -> WarpedSample:
+        """Drop the polygons ``(N, 4, 2)`` (output px) whose centre lies outside ``[-½, S-½)²``."""
         centres = polygon_centres(moved)
         inside = (centres >= -0.5).all(axis=1) & (centres < self.output_size - 0.5).all(axis=1)
-        return WarpedSample(rgb_out, depth_out, mask_out, moved[inside], matrix)
+        return WarpedSample(arrays["rgb"], arrays["depth"], arrays["mask"], moved[inside], matrix)
+
+    def _pipeline(self, canvas: tuple[int, int], side: int, jitter: bool) -> A.Compose:
+        """The ``Compose`` of a canvas ``(H, W)`` whose centred crop of ``side`` px is the output.
+
+        Targets: ``image`` (rgb, or depth without rgb), ``depth`` and ``mask`` (both mask-like, so that the
+        rgb jitter, when ``jitter``, leaves them alone; both bilinear, the mask as a float 0..1 fraction).
+        """
+        key = (*canvas, side, jitter)
+        if key not in self._pipelines:
+            low, high = self.zoom_range
+            shift = int(round(self.max_translation * side))
+            linear = {"interpolation": cv2.INTER_LINEAR, "mask_interpolation": cv2.INTER_LINEAR}
+            steps = [
+                A.HorizontalFlip(p=0.5 if self.flip else 0.0),
+                A.Affine(
+                    scale=(1.0 / high, 1.0 / low),
+                    rotate=(-180.0, 180.0) if self.rotate else 0.0,
+                    translate_px=(-shift, shift),
+                    border_mode=cv2.BORDER_REPLICATE,
+                    keep_ratio=True,
+                    p=1.0,
+                    **linear,
+                ),
+            ]
+            if canvas != (side, side):
+                steps.append(A.CenterCrop(side, side))
+            if side != self.output_size:
+                steps.append(A.Resize(self.output_size, self.output_size, **linear))
+            if jitter:
+                j = self._jitter
+                steps += [
+                    A.RandomBrightnessContrast(
+                        brightness_limit=j["brightness"], contrast_limit=j["contrast"], p=1.0
+                    ),
+                    A.HueSaturationValue(
+                        hue_shift_limit=j["hue"], sat_shift_limit=j["saturation"], val_shift_limit=0, p=0.5
+                    ),
+                ]
+            self._pipelines[key] = A.Compose(
+                steps,
+                keypoint_params=A.KeypointParams(format="xy", remove_invisible=False),
+                additional_targets={"depth": "mask"},
+            )
+        return self._pipelines[key]
+
+    def _augmented(
+        self,
+        rgb: np.ndarray | None,
+        depth: np.ndarray | None,
+        mask: np.ndarray | None,
+        polygons: np.ndarray,
+        eval_matrix: np.ndarray,
+        seeds: tuple[int, int, int],
+    ) -> WarpedSample:
+        """The albumentations path (module docstring); ``eval_matrix`` gives the crop's centre and scale."""
+        source_shape = next(a for a in (rgb, depth, mask) if a is not None).shape[:2]
+        centre = np.linalg.solve(eval_matrix[:2, :2], [(self.output_size - 1) / 2.0] * 2 - eval_matrix[:2, 2])
+        x0, y0, x1, y1 = canvas_window(source_shape, tuple(centre))
+        to_canvas = translation(-x0, -y0)  # source → canvas
+        arrays = {"rgb": rgb, "depth": depth, "mask": mask}
+        arrays = {k: (None if a is None else a[y0:y1, x0:x1]) for k, a in arrays.items()}
+        if mask is not None:  # resampled bilinear as a 0..1 fraction, thresholded at ½ afterwards
+            arrays["mask"] = arrays["mask"].astype(np.float32)
+        ratio = min(1.0, self.resolution * eval_matrix[0, 0])  # canvas px per source px
+        side = self.output_size / eval_matrix[0, 0]  # the crop's side in source px
+        if ratio < 1.0:  # reduce the canvas first, mapping pixel centres as cv2 does
+            size = (max(1, round((x1 - x0) * ratio)), max(1, round((y1 - y0) * ratio)))
+            rx, ry = size[0] / (x1 - x0), size[1] / (y1 - y0)
+            to_canvas = (
+                np.array([[rx, 0.0, 0.5 * rx - 0.5], [0.0, ry, 0.5 * ry - 0.5], [0, 0, 1.0]]) @ to_canvas
+            )
+            for name, image in arrays.items():
+                if image is not None:
+                    flags = cv2.INTER_AREA if ratio < 0.5 else cv2.INTER_LINEAR  # as the eval path
+                    arrays[name] = cv2.resize(image, size, interpolation=flags)
+            side *= rx
+        canvas = next(a for a in arrays.values() if a is not None).shape[:2]
+        # three reference points (canvas corners) ride along to recover the matrix
+        anchors = np.array([[0.0, 0.0], [canvas[1], 0.0], [0.0, canvas[0]]])
+        points = np.concatenate([apply_matrix(polygons.reshape(-1, 2), to_canvas), anchors])
+        data = {name: a for name, a in arrays.items() if a is not None}
+        data["image"] = (
+            data.pop("rgb") if rgb is not None else data.pop("depth") if depth is not None else data["mask"]
+        )
+        pipeline = self._pipeline(canvas, int(round(side)), self.photometric and rgb is not None)
+        reseed(pipeline, seeds[0])
+        out = pipeline(**data, keypoints=points)
+        moved = np.asarray(out["keypoints"], np.float64)[:, :2]
+        if int(round(side)) != self.output_size:  # A.Resize scales keypoints as x·r (pixel edges)
+            moved += 0.5 * (self.output_size / round(side) - 1.0)
+        canvas_to_output = np.eye(3)
+        canvas_to_output[:2] = cv2.getAffineTransform(
+            anchors.astype(np.float32), moved[-3:].astype(np.float32)
+        )
+        warped = {
+            "rgb": out["image"] if rgb is not None else None,
+            "depth": (out["image"] if rgb is None else out["depth"]) if depth is not None else None,
+            "mask": (out["mask"] >= 0.5).astype(mask.dtype) if mask is not None else None,
+        }
+        if self.photometric:
+            self._perturb(warped, seeds)
+        moved = moved[:-3].astype(np.float32).reshape(-1, 4, 2)
+        return self._keep_inside(warped, moved, canvas_to_output @ to_canvas)
+
+    def _perturb(self, warped: dict, seeds: tuple[int, int, int]) -> None:
+        """Depth part of the photometric step, in place on the ``(S, S)`` output: noise, holes, inpainting."""
+        if warped["depth"] is not None:
+            depth = add_depth_noise(warped["depth"], self.depth_noise, seeds[1])
+            reseed(self._depth_holes, seeds[2])
+            warped["depth"] = fill_holes(self._depth_holes(image=depth)["image"])
+
+
+def add_depth_noise(depth: np.ndarray, std: float, seed: int) -> np.ndarray:
+    """``depth + N(0, std²)`` where the depth is valid (finite and > 0); holes are left as they are.
+
+    Args:
+        depth: ``(H, W)`` float32 metres.
+        std: standard deviation, metres.
+        seed: seed of OpenCV's generator (which is per thread, so the result depends on the seed only).
+    Returns:
+        a new ``(H, W)`` float32 array.
+    """
+    noise = np.empty(depth.shape, np.float32)
+    cv2.setRNGSeed(int(seed) % 2**31)
+    cv2.randn(noise, 0.0, float(std))
+    valid = np.isfinite(depth) & (depth > 0)
+    return depth + noise if valid.all() else np.where(valid, depth + noise, depth)
+
+
+def fill_holes(depth: np.ndarray, margin: int = 4) -> np.ndarray:
+    """:func:`effgrasp.data.files.inpaint_depth` of each hole (NaN, inf, <= 0) in a window around it.
+
+    Same result as inpainting the whole map where the holes are small and apart (Navier-Stokes of radius
+    1 looks only at the hole's rim), at a fraction of the cost: a 300² map with one 8 px hole takes ~0.2 ms
+    instead of ~5 ms.
+
+    Args:
+        depth: ``(H, W)`` float32 metres.
+        margin: valid pixels kept around each hole's bounding box, pixels.
+    Returns:
+        ``(H, W)`` float32 without holes (a map that is all holes becomes zeros, as ``inpaint_depth``).
+    """
+    holes = ~np.isfinite(depth) | (depth <= 0)
+    if not holes.any():
+        return depth
+    if holes.all():
+        return np.zeros_like(depth)
+    filled = depth.copy()
+    count, _, boxes, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=8)
+    height, width = depth.shape
+    for x, y, w, h, _ in boxes[1:count]:
+        y0, y1 = max(0, y - margin), min(height, y + h + margin)
+        x0, x1 = max(0, x - margin), min(width, x + w + margin)
+        filled[y0:y1, x0:x1] = inpaint_depth(filled[y0:y1, x0:x1])
+    return filled
