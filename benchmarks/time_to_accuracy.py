@@ -82,7 +82,7 @@ def run_one(net: str, precision: str, seconds: float, roots: tuple[Path, Path], 
     minutes, secs = divmod(int(seconds), 60)
     args = [f"model={net}", "data=synthetic", f"data.root={roots[0]}", f"data.test_root={roots[1]}",
             f"data.output_size={output_size}", "trainer.max_epochs=100000",
-            f"trainer.max_time=00:00:{minutes:02d}:{secs:02d}", f"hydra.run.dir={run_dir}",
+            f"++trainer.max_time=00:00:{minutes:02d}:{secs:02d}", f"hydra.run.dir={run_dir}",
             "~callbacks.progress_bar", "trainer.enable_model_summary=false",
             "+callbacks.val_clock._target_=time_to_accuracy.ValClock", f"+callbacks.val_clock.path={clock}",
             *PRECISION_OVERRIDES[precision]]

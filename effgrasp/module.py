@@ -71,6 +71,10 @@ class GraspModule(L.LightningModule):
         beta: Smooth L1 transition point.
         channels_last: run the net and its input batches in ``channels_last`` memory format (the fast
             layout of oneDNN and of tensor cores; `effgrasp.precision`).
+        compile: ``torch.compile`` the net in place (``nn.Module.compile``). Off by default. Measured on a
+            2-core AVX512 CPU without bf16 (`benchmarks/bench_compile.py`, RESULTS.md): a training step of
+            EffGraspNet at batch 8, 160², 1.27× faster, inference 1.07×; the first step compiles for 10 s
+            with a warm inductor cache and minutes with a cold one, so it pays off only for long runs.
 
     Precision is the Trainer's (``trainer.precision``, by default chosen from the hardware): under
     autocast the net's maps are cast back to fp32 before the loss, decode and the metric.
@@ -93,11 +97,14 @@ class GraspModule(L.LightningModule):
         iou_threshold: float = 0.25,
         beta: float = 1.0,
         channels_last: bool = True,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
         self.channels_last = channels_last
         self.net = prepare_net(net) if channels_last else net
+        if compile:  # in place: the state dict keeps its keys, so checkpoints stay interchangeable
+            self.net.compile()
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.decode_kwargs = dict(

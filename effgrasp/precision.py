@@ -14,6 +14,8 @@ Under autocast only the matrix operations (convolutions, linear layers) run in t
 parameters, the BatchNorm statistics, the loss (`GraspModule` casts the network's maps to fp32), decode
 and the metric stay fp32. The ONNX export is fp32 (`effgrasp.export`).
 
+``torch.compile`` is a separate switch (``module.compile``, `GraspModule`), off by default.
+
 Memory format: the networks run ``channels_last`` (NHWC) with ``channels_last`` inputs — oneDNN's
 native layout on CPUs and the tensor cores' on GPUs. `GraspModule` applies it for training and
 evaluation, `run_net` for everything outside Lightning (predict, the detector, `experiments.model_size`).

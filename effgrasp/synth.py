@@ -467,6 +467,28 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + math.pi / 2) % math.pi - math.pi / 2
 
 
+def _grasp_points(grasps: np.ndarray) -> list[np.ndarray]:
+    """The centre, the two opening ends and the two jaw ends of ``(M, 5)`` grasps: five ``(M, 2)`` arrays in
+    the grasps' own pixels (image-like axes: the angle counter-clockwise as seen, y down)."""
+    angle, half_length, half_jaw = grasps[:, 2], grasps[:, 3] / 2, grasps[:, 4] / 2
+    along = np.stack([np.cos(angle), -np.sin(angle)], axis=1)
+    across = np.stack([np.sin(angle), np.cos(angle)], axis=1)
+    centre = grasps[:, :2]
+    return [centre, centre - along * half_length[:, None], centre + along * half_length[:, None],
+            centre - across * half_jaw[:, None], centre + across * half_jaw[:, None]]
+
+
+def _grasps_from_points(grasps: np.ndarray, points: list[np.ndarray]) -> np.ndarray:
+    """``grasps`` (M, 5) rebuilt from the five `_grasp_points` after they were moved to other pixels."""
+    centre, p0, p1, q0, q1 = points
+    out = grasps.copy()
+    out[:, :2] = centre
+    out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
+    out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
+    out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
+    return out
+
+
 def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera,
                    table: Table | None = None) -> np.ndarray:
     """Map grasps ``(M, 5)`` from height-map pixels to image pixels.
@@ -485,19 +507,8 @@ def ortho_to_image(grasps: np.ndarray, height_map: np.ndarray, camera: Camera,
     row = np.clip(np.rint(grasps[:, 1]).astype(int), 0, height_map.shape[0] - 1)
     if not _exact_top_down(camera, table):
         heights = height_map[row, col].astype(np.float64)
-        angle, half_length, half_jaw = grasps[:, 2], grasps[:, 3] / 2, grasps[:, 4] / 2
-        along = np.stack([np.cos(angle), -np.sin(angle)], axis=1)  # grid pixels, image-like axes
-        across = np.stack([np.sin(angle), np.cos(angle)], axis=1)
-        points = [grasps[:, :2], grasps[:, :2] - along * half_length[:, None],
-                  grasps[:, :2] + along * half_length[:, None], grasps[:, :2] - across * half_jaw[:, None],
-                  grasps[:, :2] + across * half_jaw[:, None]]
-        centre, p0, p1, q0, q1 = (camera.project(grid_to_world(p, heights, camera, table))[:, :2] for p in points)
-        out = grasps.copy()
-        out[:, :2] = centre
-        out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
-        out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
-        out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
-        return out
+        moved = [camera.project(grid_to_world(p, heights, camera, table))[:, :2] for p in _grasp_points(grasps)]
+        return _grasps_from_points(grasps, moved)
     ez = camera.eye[2]
     zoom = ez / (ez - height_map[row, col].astype(np.float64))
     out = grasps.copy()
@@ -518,23 +529,11 @@ def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera, table:
     if not _exact_top_down(camera, table):
         origin, axes, scale, gcx, gcy, _ = label_grid(camera, table)
         d = depth[row, col].astype(np.float64)
-        angle, half_length, half_jaw = grasps[:, 2], grasps[:, 3] / 2, grasps[:, 4] / 2
-        along = np.stack([np.cos(angle), -np.sin(angle)], axis=1)
-        across = np.stack([np.sin(angle), np.cos(angle)], axis=1)
-        ends = [grasps[:, :2], grasps[:, :2] - along * half_length[:, None],
-                grasps[:, :2] + along * half_length[:, None], grasps[:, :2] - across * half_jaw[:, None],
-                grasps[:, :2] + across * half_jaw[:, None]]
         grid = []
-        for point in ends:
+        for point in _grasp_points(grasps):
             local = (camera.back_project(point[:, 0], point[:, 1], d) - origin) @ axes
             grid.append(np.stack([gcx + local[:, 0] * scale, gcy - local[:, 1] * scale], axis=1))
-        centre, p0, p1, q0, q1 = grid
-        out = grasps.copy()
-        out[:, :2] = centre
-        out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
-        out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
-        out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
-        return out
+        return _grasps_from_points(grasps, grid)
     shrink = depth[row, col].astype(np.float64) / camera.eye[2]
     out = grasps.copy()
     out[:, 0] = camera.cx + (grasps[:, 0] - camera.cx) * shrink

@@ -218,3 +218,19 @@ def test_demo_sized_runs_agree_in_fp32_and_bf16(tmp_path):
         results[precision] = json.loads((run_dir / "metrics.json").read_text())["test"]["acc"]
     assert results["32-true"] > 0.5 and results["bf16-mixed"] > 0.5, results
     assert abs(results["32-true"] - results["bf16-mixed"]) <= 0.03, results
+
+
+@pytest.mark.slow
+def test_compiled_module_keeps_checkpoint_keys_and_outputs():
+    """``module.compile=true`` compiles the net in place: same state-dict keys (checkpoints interchangeable),
+    same maps as the eager net."""
+    torch.manual_seed(0)
+    eager = GraspModule(GGCNN2(in_channels=1))
+    compiled = GraspModule(GGCNN2(in_channels=1), compile=True)
+    compiled.load_state_dict(eager.state_dict())
+    assert list(compiled.state_dict()) == list(eager.state_dict())
+    x = torch.randn(2, 1, 32, 32)
+    with torch.no_grad():
+        a, b = eager.eval()(x), compiled.eval()(x)
+    for key in a:
+        assert torch.allclose(a[key], b[key], atol=1e-5), key

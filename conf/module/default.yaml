@@ -13,3 +13,8 @@ jaw_ratio: 0.5
 angle_threshold_deg: 30.0
 iou_threshold: 0.25
 beta: 1.0
+# channels_last network and inputs (effgrasp/precision.py).
+channels_last: true
+# torch.compile the net in place: 1.27x faster training steps on a 2-core CPU, after a compile of 10 s (warm cache)
+# to minutes (cold); see benchmarks/RESULTS.md.
+compile: false
