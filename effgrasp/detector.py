@@ -334,7 +334,8 @@ def data_pixel_scale(data: Mapping[str, Any]) -> float | None:
     Synthetic scenes (a ``scene.json`` under ``data.root/*/``): ``eye_z / fx`` (the camera looks straight
     down at the plane z = 0) times the eval resize factor ``crop / output_size`` (``crop`` the dataset's
     ``crop_size``, else the shorter image side). Cornell and Jacquard record no camera: None (the detector
-    then never rescales; see README "Use it on your robot").
+    then never rescales; see README "Use it on your robot"). Domain-randomised scenes (``scene.json`` with a
+    ``randomization`` entry) span a range of scales on purpose: None too, as no single training scale exists.
     """
     root = data.get("root")
     if not root:
@@ -343,7 +344,10 @@ def data_pixel_scale(data: Mapping[str, Any]) -> float | None:
     if not scenes:
         return None
     try:
-        camera = json.loads(scenes[0].read_text())["camera"]
+        scene = json.loads(scenes[0].read_text())
+        if scene.get("randomization"):
+            return None
+        camera = scene["camera"]
         metres_per_px = float(camera["eye"][2]) / float(camera["fx"])
         crop = (data.get("dataset") or {}).get("crop_size") or min(int(camera["width"]), int(camera["height"]))
         return metres_per_px * float(crop) / float(data.get("output_size", 300))

@@ -220,3 +220,15 @@ def test_unknown_randomization_key_is_a_config_error() -> None:
 
     with pytest.raises(ConfigError, match="unknown randomization keys"):
         synth(compose_config("synth", ["+randomization.foo=1", "scenes=1", "out=unused"]))
+
+
+def test_randomised_training_data_records_no_single_pixel_scale(scenes: list[Path], tmp_path: Path) -> None:
+    """Checkpoints trained on randomised scenes carry ``pixel_scale_m = None`` (they span scales on purpose, so
+    ``rescale=auto`` must not resample to one scene's scale); fixed-camera scenes give eye_z / fx · crop / S."""
+    from effgrasp.detector import data_pixel_scale
+
+    assert data_pixel_scale({"root": str(scenes[0].parent), "output_size": 96}) is None
+    (fixed,) = generate_scenes(tmp_path / "fixed", 1, res=RES, seed=21, progress=False)
+    camera = json.loads((fixed / "scene.json").read_text())["camera"]
+    expected = camera["eye"][2] / camera["fx"] * RES / 96
+    assert data_pixel_scale({"root": str(fixed.parent), "output_size": 96}) == pytest.approx(expected)
