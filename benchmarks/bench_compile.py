@@ -25,10 +25,10 @@ import torch.nn.functional as F
 
 from effgrasp.models.effgrasp import EffGraspNet
 from effgrasp.precision import autocast, default_precision, prepare_net, run_net, to_channels_last
+from effgrasp.representation import MAP_KEYS
 
 HERE = Path(__file__).resolve().parent
 KEEP_IF = 1.2
-MAP_KEYS = ("q", "cos", "sin", "width")
 
 
 def interleaved(eager, compiled, runs: int) -> tuple[float, float]:

@@ -29,8 +29,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from effgrasp.models.baselines import GGCNN2, GRConvNet
 from effgrasp.models.effgrasp import EffGraspNet, count_parameters, effgrasp_lite
-
-MAP_KEYS = ("q", "cos", "sin", "width")
+from effgrasp.representation import MAP_KEYS
 
 
 def time_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> tuple[float, float]:

@@ -16,8 +16,8 @@ from effgrasp.models.blocks import (
     split_heads,
 )
 from effgrasp.models.effgrasp import EffGraspNet, count_parameters, effgrasp_lite
+from effgrasp.representation import MAP_KEYS
 
-MAP_KEYS = ("q", "cos", "sin", "width")
 PAPER_PARAMETERS = 4.67e6
 
 
