@@ -178,15 +178,19 @@ def _rasterise(
     # One scatter does both the maximum and the ownership: key = (q quantised to 2^-24) << 32 | span.
     best = np.zeros(h * w, dtype=np.int64)  # 0 = no grasp (span 0, q 0)
     torch.from_numpy(best).scatter_reduce_(0, torch.from_numpy(flat), torch.from_numpy(key), reduce="amax")
-    owner = best & 0xFFFFFFFF
-    q = (best >> 32).astype(np.float32)
-    q *= np.float32(1.0 / _Q_SCALE)
-    per_grasp = (np.cos(2 * ang), np.sin(2 * ang), np.clip(length / max_width_px, 0.0, 1.0))
-    maps = {"q": torch.from_numpy(q.reshape(h, w))}
-    for key_name, values in zip(("cos", "sin", "width"), per_grasp, strict=True):
-        table = np.zeros(n_span + 1, dtype=np.float32)
-        table[1:] = values[gi]
-        maps[key_name] = torch.from_numpy(table[owner].reshape(h, w))
+    covered = np.flatnonzero(best)  # the maps are written only where a grasp owns the pixel
+    owner_grasp = gi[(best[covered] & 0xFFFFFFFF) - 1]
+    per_pixel = {
+        "q": (best[covered] >> 32).astype(np.float32) * np.float32(1.0 / _Q_SCALE),
+        "cos": np.cos(2 * ang).astype(np.float32)[owner_grasp],
+        "sin": np.sin(2 * ang).astype(np.float32)[owner_grasp],
+        "width": np.clip(length / max_width_px, 0.0, 1.0).astype(np.float32)[owner_grasp],
+    }
+    maps = {}
+    for key_name, values in per_pixel.items():
+        flat_map = np.zeros(h * w, dtype=np.float32)
+        flat_map[covered] = values
+        maps[key_name] = torch.from_numpy(flat_map.reshape(h, w))
     return maps
 
 

@@ -39,26 +39,38 @@ class RawSample:
     path: Path = Path()
 
 
-def normalise_depth(depth: np.ndarray) -> np.ndarray:
-    """``clip(d - mean(d), -1, 1)`` of an ``(S, S)`` depth map in metres (GG-CNN's normalisation)."""
+def normalise_depth(depth: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``clip(d - mean(d), -1, 1)`` of an ``(S, S)`` depth map in metres (GG-CNN's normalisation).
+
+    ``out``: an ``(S, S)`` float32 array to write into (default: a new one).
+    """
     depth = depth.astype(np.float32, copy=False)
-    return np.clip(depth - depth.mean(), -1.0, 1.0)
+    out = np.subtract(depth, depth.mean(), out=out)
+    return np.clip(out, -1.0, 1.0, out=out)
 
 
-def normalise_rgb(rgb: np.ndarray) -> np.ndarray:
+def normalise_rgb(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``rgb / 255 - mean`` of an ``(S, S, 3)`` uint8 image, mean over all pixels and channels; ``(3, S, S)``.
 
-    One ``cv2.dnn.blobFromImage`` call (subtract, scale and HWC → CHW in a single pass).
+    One converting copy into the CHW array, then in-place scale and shift (several times faster than
+    ``cv2.dnn.blobFromImage`` at 300² here).  ``out``: a C-contiguous ``(3, S, S)`` float32 array to write
+    into (default: a new one).
     """
     mean = float(np.mean(cv2.mean(rgb)[:3]))
-    return cv2.dnn.blobFromImage(rgb, 1.0 / 255.0, mean=(mean, mean, mean))[0]
+    if out is None:
+        out = np.empty((3, *rgb.shape[:2]), np.float32)
+    out[...] = rgb.transpose(2, 0, 1)
+    out *= np.float32(1.0 / 255.0)
+    out -= np.float32(mean / 255.0)
+    return out
 
 
 def network_input(rgb: np.ndarray | None, depth: np.ndarray | None, modality: str) -> np.ndarray:
     """The ``(C, S, S)`` float32 network input of a transformed sample (channel order in the module doc)."""
-    channels = []
+    reference = depth if "d" in modality else rgb
+    out = np.empty((MODALITY_CHANNELS[modality], *reference.shape[:2]), np.float32)
     if "d" in modality:
-        channels.append(normalise_depth(depth)[None])
+        normalise_depth(depth, out=out[0])
     if "rgb" in modality:
-        channels.append(normalise_rgb(rgb))
-    return np.concatenate(channels, axis=0)
+        normalise_rgb(rgb, out=out[-3:])
+    return out

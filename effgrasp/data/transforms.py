@@ -31,7 +31,7 @@ mask is resampled as a 0..1 fraction and thresholded at ½.  The source → outp
 recovered from three reference keypoints that go through the same pipeline.  Then, with ``photometric``,
 depth gets Gaussian noise of ``depth_noise`` metres where it is valid (finite and > 0; albumentations'
 ``GaussNoise`` clips float images to [0, 1], so :func:`add_depth_noise` draws it with OpenCV) and
-``CoarseDropout`` holes set to 0, which :func:`effgrasp.data.files.inpaint_depth` fills as the readers fill
+small rectangular holes set to 0 (:func:`punch_holes`), which :func:`effgrasp.data.files.inpaint_depth` fills as the readers fill
 sensor holes — no NaN or 0 reaches the network.
 
 In both paths a grasp whose centre (the mean of its four vertices) falls outside the output image
@@ -251,17 +251,8 @@ class SampleTransform:
         self.depth_noise = float(depth_noise)
         self._jitter = dict(brightness=brightness, contrast=contrast, hue=hue, saturation=saturation)
         self._pipelines: dict[tuple[int, int, int, bool], A.Compose] = {}
-        self._depth_holes = A.Compose(
-            [
-                A.CoarseDropout(
-                    num_holes_range=(1, max(1, depth_holes)),
-                    hole_height_range=(2, max(2, hole_size)),
-                    hole_width_range=(2, max(2, hole_size)),
-                    fill=0.0,
-                    p=0.5 if depth_holes > 0 else 0.0,
-                )
-            ]
-        )
+        self.depth_holes = int(depth_holes)
+        self.hole_size = int(hole_size)
 
     def matrix(self, image_shape: tuple[int, int], polygons: np.ndarray) -> np.ndarray:
         """The ``(3, 3)`` eval source → output matrix (the crop/resize; no random part)."""
@@ -348,6 +339,7 @@ class SampleTransform:
                 steps,
                 keypoint_params=A.KeypointParams(format="xy", remove_invisible=False),
                 additional_targets={"depth": "mask"},
+                is_check_shapes=False,  # the arrays come from one canvas (checked in read())
             )
         return self._pipelines[key]
 
@@ -413,9 +405,10 @@ class SampleTransform:
     def _perturb(self, warped: dict, seeds: tuple[int, int, int]) -> None:
         """Depth part of the photometric step, in place on the ``(S, S)`` output: noise, holes, inpainting."""
         if warped["depth"] is not None:
+            had_holes = not _all_valid(warped["depth"])
             depth = add_depth_noise(warped["depth"], self.depth_noise, seeds[1])
-            reseed(self._depth_holes, seeds[2])
-            warped["depth"] = fill_holes(self._depth_holes(image=depth)["image"])
+            depth, boxes = punch_holes(depth, self.depth_holes, self.hole_size, seeds[2])
+            warped["depth"] = fill_holes(depth, boxes=None if had_holes else boxes)
 
 
 def add_depth_noise(depth: np.ndarray, std: float, seed: int) -> np.ndarray:
@@ -431,11 +424,48 @@ def add_depth_noise(depth: np.ndarray, std: float, seed: int) -> np.ndarray:
     noise = np.empty(depth.shape, np.float32)
     cv2.setRNGSeed(int(seed) % 2**31)
     cv2.randn(noise, 0.0, float(std))
+    if _all_valid(depth):
+        return depth + noise
     valid = np.isfinite(depth) & (depth > 0)
-    return depth + noise if valid.all() else np.where(valid, depth + noise, depth)
+    return np.where(valid, depth + noise, depth)
 
 
-def fill_holes(depth: np.ndarray, margin: int = 4) -> np.ndarray:
+def _all_valid(depth: np.ndarray) -> bool:
+    """Whether every pixel of ``depth`` is finite and > 0 (NaN propagates through ``min``)."""
+    low = depth.min()
+    return bool(np.isfinite(low) and low > 0)
+
+
+def punch_holes(depth: np.ndarray, max_holes: int, max_size: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """With probability ½, set 1..``max_holes`` random rectangles of side 2..``max_size`` px to 0.
+
+    The structured-light dropout of small patches (``CoarseDropout``'s job, drawn here with numpy so that
+    the boxes are known and the filling needs no connected-component search).
+
+    Args:
+        depth: ``(H, W)`` float32 metres (not modified).
+        max_holes: largest number of holes (0: none).
+        max_size: largest hole side, pixels.
+        seed: seed of the draw.
+    Returns:
+        ``(depth with the holes, boxes (K, 4) int64 of x0, y0, x1, y1 (exclusive))``.
+    """
+    rng = np.random.default_rng(seed)
+    if max_holes <= 0 or rng.random() >= 0.5:
+        return depth, np.zeros((0, 4), np.int64)
+    height, width = depth.shape
+    count = int(rng.integers(1, max_holes + 1))
+    sizes = rng.integers(2, max(2, max_size) + 1, size=(count, 2))  # (w, h)
+    x0 = (rng.random(count) * (width - sizes[:, 0] + 1)).astype(np.int64)
+    y0 = (rng.random(count) * (height - sizes[:, 1] + 1)).astype(np.int64)
+    boxes = np.stack([x0, y0, np.minimum(x0 + sizes[:, 0], width), np.minimum(y0 + sizes[:, 1], height)], 1)
+    depth = depth.copy()
+    for bx0, by0, bx1, by1 in boxes:
+        depth[by0:by1, bx0:bx1] = 0.0
+    return depth, boxes
+
+
+def fill_holes(depth: np.ndarray, margin: int = 4, boxes: np.ndarray | None = None) -> np.ndarray:
     """:func:`effgrasp.data.files.inpaint_depth` of each hole (NaN, inf, <= 0) in a window around it.
 
     Same result as inpainting the whole map where the holes are small and apart (Navier-Stokes of radius
@@ -445,18 +475,26 @@ def fill_holes(depth: np.ndarray, margin: int = 4) -> np.ndarray:
     Args:
         depth: ``(H, W)`` float32 metres.
         margin: valid pixels kept around each hole's bounding box, pixels.
+        boxes: ``(K, 4)`` ``x0, y0, x1, y1`` (exclusive) known to hold every hole (from :func:`punch_holes`
+            on a map without holes): skips the connected-component search; ``None`` finds them.
     Returns:
         ``(H, W)`` float32 without holes (a map that is all holes becomes zeros, as ``inpaint_depth``).
     """
-    holes = ~np.isfinite(depth) | (depth <= 0)
-    if not holes.any():
-        return depth
-    if holes.all():
-        return np.zeros_like(depth)
+    if boxes is not None:
+        if not len(boxes):
+            return depth
+        sizes = np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]], 1)
+    else:
+        holes = ~np.isfinite(depth) | (depth <= 0)
+        if not holes.any():
+            return depth
+        if holes.all():
+            return np.zeros_like(depth)
+        count, _, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=8)
+        sizes = stats[1:count, :4]
     filled = depth.copy()
-    count, _, boxes, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=8)
     height, width = depth.shape
-    for x, y, w, h, _ in boxes[1:count]:
+    for x, y, w, h in sizes:
         y0, y1 = max(0, y - margin), min(height, y + h + margin)
         x0, x1 = max(0, x - margin), min(width, x + w + margin)
         filled[y0:y1, x0:x1] = inpaint_depth(filled[y0:y1, x0:x1])
