@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test test-full lint demo bench bench-tta reproduce-smoke clean
+.PHONY: install test test-full lint demo bench bench-tta reproduce-smoke reproduce-mini clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,13 @@ pretrain: $(STAMP)
 
 reproduce-smoke: $(STAMP)
 	$(PY) -m experiments.reproduce_smoke --out outputs/reproduce-smoke
+
+# The ablation (4 settings x 3 seeds) and the T sweep (5 T x 2 sigma x 2 seeds) on synthetic scenes and on the
+# Cornell images at CORNELL (object-wise), about an hour on a 2-core CPU; tables in outputs/reproduce-mini.
+CORNELL ?= ../shared/data/cornell
+MINI_ARGS ?=
+reproduce-mini: $(STAMP)
+	$(PY) -m experiments.reproduce_mini --out outputs/reproduce-mini --cornell-root $(CORNELL) $(MINI_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check effgrasp tests benchmarks experiments

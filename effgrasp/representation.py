@@ -214,6 +214,23 @@ def encode_gaussian(
     q peaks at exactly 1 on the centre pixel when the centre lies on a pixel centre. Overlaps combine by
     maximum; cos 2θ, sin 2θ and width come from the grasp owning that maximum.
 
+    Default ``sigma="pixels", T=16``, decided by ``make reproduce-mini`` (docs/results/reproduce-mini.md;
+    effgrasp_lite at 96², 2 seeds per cell, test top-1 %):
+
+    ====  ==================  ==================  ==================  ==================
+    T     synthetic, T px     synthetic, size/T   Cornell OW, T px    Cornell OW, size/T
+    ====  ==================  ==================  ==================  ==================
+    4     95.0 ± 7.1          88.7 ± 1.8          47.2 ± 3.9          53.5 ± 12.8
+    8     97.5 ± 0.0          95.0 ± 3.5          58.3 ± 11.8         11.8 ± 1.0
+    16    93.8 ± 1.8          91.2 ± 1.8          52.1 ± 20.6         0.0 ± 0.0
+    32    85.0 ± 3.5          76.2 ± 1.8          58.3 ± 11.8         0.0 ± 0.0
+    64    88.7 ± 8.8          0.0 ± 0.0           53.5 ± 12.8         0.0 ± 0.0
+    ====  ==================  ==================  ==================  ==================
+
+    The rule (best mean over both sources not beaten on either by more than one std) picks T = 8 px at
+    96²; the relative reading collapses once ``size / T`` is under about a pixel, so ``pixels`` stays.  T
+    stays 16 because pixel-mode σ scales with the input: 8 px at 96² is about 25 px at the default 300².
+
     Args:
         polygons: ``(N, 4, 2)`` corners (x, y) in pixels of the output map (numpy or torch; N may be 0;
             polygons with a NaN vertex or zero size are ignored).

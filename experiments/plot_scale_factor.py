@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -19,11 +19,24 @@ from experiments import paper  # noqa: E402
 from experiments.tables import SIGMA_LABELS, find_jobs, scale_factor_cells  # noqa: E402
 
 
-def plot_scale_factor(roots: Sequence[Path | str], out: Path | str) -> Path:
+def plot_scale_factor(roots: Sequence[Path | str] | Mapping[str, Sequence[Path | str]], out: Path | str) -> Path:
     """Write a PNG of test top-1 accuracy (%) against T (log2 axis), mean with ± std error bars per sigma
-    mode, and the paper's one reported point; returns the path."""
-    cells = scale_factor_cells(find_jobs(roots))
-    figure, axes = plt.subplots(figsize=(5.0, 3.6), dpi=120)
+    mode, and the paper's one reported point; returns the path.  ``roots``: sweep directories, or
+    ``{panel title: sweep directories}`` for one panel per data source."""
+    panels = dict(roots) if isinstance(roots, Mapping) else {"": list(roots)}
+    figure, all_axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 3.6), dpi=120, squeeze=False)
+    for axes, (title, dirs) in zip(all_axes[0], panels.items(), strict=True):
+        _draw_panel(axes, scale_factor_cells(find_jobs(dirs)), title)
+    figure.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out)
+    plt.close(figure)
+    return out
+
+
+def _draw_panel(axes, cells: dict, title: str) -> None:
+    """One panel: a line per sigma mode (mean ± std over runs) and the paper's point."""
     for sigma in sorted({key[-1] for key in cells}):
         points = sorted((key[-2], cell) for key, cell in cells.items() if key[-1] == sigma and cell.mean is not None)
         if not points:
@@ -39,14 +52,10 @@ def plot_scale_factor(roots: Sequence[Path | str], out: Path | str) -> Path:
     axes.set_xticks(list(paper.SCALE_FACTOR_VALUES), [str(t) for t in paper.SCALE_FACTOR_VALUES])
     axes.set_xlabel("scale factor T")
     axes.set_ylabel("test top-1 accuracy (%)")
+    if title:
+        axes.set_title(title, fontsize=9)
     axes.grid(True, alpha=0.3)
     axes.legend(fontsize=8)
-    figure.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out)
-    plt.close(figure)
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

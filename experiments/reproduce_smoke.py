@@ -43,14 +43,16 @@ def ensure_scenes(data_dir: Path) -> None:
         generate_scenes(folder, count, res=RESOLUTION, seed=seed, objects=part, progress=False)
 
 
-def run_sweep(experiment: str, out: Path, extra: Sequence[str]) -> Path:
-    """``effgrasp-train -m experiment=<experiment>`` with the tiny settings; returns the sweep dir."""
-    sweep_dir = out / "multirun" / experiment
+def run_sweep(experiment: str, sweep_dir: Path, overrides: Sequence[str], label: str = "reproduce-smoke",
+              env: dict[str, str] | None = None, check: bool = True) -> Path:
+    """``effgrasp-train -m experiment=<experiment> <overrides>`` into ``sweep_dir`` (emptied first, so no
+    stale job is counted); returns ``sweep_dir``.  ``check``: raise when the sweep exits non-zero (a job
+    that fails is recorded as failed in its ``metrics.json`` and the sweep goes on either way)."""
     shutil.rmtree(sweep_dir, ignore_errors=True)
-    command = [sys.executable, "-m", "effgrasp.train", "-m", f"experiment={experiment}", *TINY,
-               f"paths.data_dir={(out / 'data').resolve()}", f"hydra.sweep.dir={sweep_dir.resolve()}", *extra]
-    print("reproduce-smoke: " + " ".join(command[1:]), flush=True)
-    subprocess.run(command, check=True)
+    command = [sys.executable, "-m", "effgrasp.train", "-m", f"experiment={experiment}", *overrides,
+               f"hydra.sweep.dir={sweep_dir.resolve()}"]
+    print(f"{label}: " + " ".join(command[1:]), flush=True)
+    subprocess.run(command, check=check, env=env)
     return sweep_dir
 
 
@@ -60,10 +62,11 @@ def reproduce_smoke(out: Path | str, seeds: str = "0,1", folds: str = "0") -> di
     out.mkdir(parents=True, exist_ok=True)
     ensure_scenes(out / "data")
     written: dict[str, Path] = {}
-    ablation = run_sweep("ablation", out, [f"seed={seeds}"])
+    tiny = [*TINY, f"paths.data_dir={(out / 'data').resolve()}"]
+    ablation = run_sweep("ablation", out / "multirun" / "ablation", [*tiny, f"seed={seeds}"])
     for path in build_table("ablation", [ablation]).write(out, "ablation"):
         written[path.name] = path
-    scale = run_sweep("scale_factor", out, [f"data.fold={folds}"])
+    scale = run_sweep("scale_factor", out / "multirun" / "scale_factor", [*tiny, f"data.fold={folds}"])
     for path in build_table("scale_factor", [scale]).write(out, "scale_factor"):
         written[path.name] = path
     written["scale_factor.png"] = plot_scale_factor([scale], out / "scale_factor.png")

@@ -466,6 +466,23 @@ KINDS: dict[str, tuple[Callable[[Sequence[Job]], Table], tuple[str, ...]]] = {
 }
 
 
+def concat_tables(tables: dict[str, Table], column: str, extra_note: str | None = None) -> Table:
+    """One table of the same kind from ``{label: table}``: a leading ``column`` holding each part's label
+    (``column.lower()`` in the CSV records), the rows in order, the notes of the first part (plus
+    ``extra_note``) and every part's failed jobs."""
+    parts = list(tables.items())
+    if not parts:
+        raise ValueError("concat_tables needs at least one table")
+    first = parts[0][1]
+    if any(t.header != first.header for _, t in parts):
+        raise ValueError(f"tables with different headers cannot be stacked: {[t.header for _, t in parts]}")
+    rows = [[label, *row] for label, table in parts for row in table.rows]
+    records = [{column.lower(): label, **record} for label, table in parts for record in table.records]
+    notes = [*first.notes, *([extra_note] if extra_note else [])]
+    failed = [job for _, table in parts for job in table.failed]
+    return Table(first.title, [column, *first.header], rows, records, notes, failed)
+
+
 def build_table(kind: str, roots: Sequence[Path | str]) -> Table:
     """The table ``kind`` of every job under the sweep directories ``roots``."""
     if kind not in KINDS:

@@ -262,3 +262,98 @@ def test_reproduce_smoke_writes_the_tables_and_figure(tmp_path):
     assert [row.split(" | ")[0].lstrip("| ") for row in rows] == ["no GGR", "no RFBM", "no MDAFN", "all"]
     scale_rows = [line for line in written["scale_factor.md"].read_text().splitlines() if line.startswith("| ")][1:]
     assert [row.split(" | ")[0].lstrip("| ") for row in scale_rows] == ["4", "8", "16", "32", "64"]
+
+
+# ------------------------------------------------------------------------------------------ reproduce-mini
+def _mini(experiment: str, source: str, tmp_path: Path) -> list[str]:
+    from experiments.reproduce_mini import mini_overrides
+
+    return mini_overrides(experiment, source, tmp_path, tmp_path / "cornell")
+
+
+@pytest.mark.parametrize("source", ["synthetic", "cornell"])
+def test_reproduce_mini_sweeps_keep_every_setting_of_the_full_experiments(source, tmp_path):
+    """The mini sweeps are the full ones with overrides only: the same settings, each replicated as
+    documented (3 seeds per ablation setting; 2 seeds × 1 fold per (T, σ) instead of 5 folds)."""
+    from experiments.reproduce_mini import planned_jobs
+
+    for experiment, per_setting in (("ablation", 3), ("scale_factor", 2)):
+        full = planned_jobs(experiment, TINY)
+        mini = planned_jobs(experiment, _mini(experiment, source, tmp_path))
+        assert len(full) == SWEEP_SIZES[experiment]
+        full_settings = {tuple(o for o in job if o.startswith(("+experiment/", "representation."))) for job in full}
+        mini_settings = [tuple(o for o in job if o.startswith(("+experiment/", "representation."))) for job in mini]
+        assert set(mini_settings) == full_settings and len(full_settings) == {"ablation": 4, "scale_factor": 10}[experiment]
+        assert len(mini) == len(full_settings) * per_setting, "a run was dropped or added"
+        assert all(mini_settings.count(s) == per_setting for s in full_settings)
+        assert len({tuple(job) for job in mini}) == len(mini)
+        for job in mini[:2]:  # the mini overrides compose into the documented run
+            cfg = compose_with_hydra([f"experiment={experiment}", *job])
+            assert cfg.model.width == 0.25 and cfg.data.output_size == 96 and cfg.data.fold == 0
+            assert cfg.data.split == ("image" if source == "synthetic" else "object")
+            assert cfg.data.root.endswith("synthetic/train" if source == "synthetic" else "cornell")
+
+
+def _fake_sweep(experiment: str, jobs: list[list[str]], root: Path, accuracy) -> Path:
+    """A sweep directory as Hydra and train() write it (config, choices, overrides, metrics) for ``jobs``."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    for number, job in enumerate(jobs):
+        cfg = compose_with_hydra([f"experiment={experiment}", *job])
+        folder = root / str(number)
+        (folder / ".hydra").mkdir(parents=True)
+        choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+        (folder / ".hydra" / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"choices": choices}}}))
+        (folder / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(list(job)))
+        config = {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "hydra"}
+        (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+        (folder / "metrics.json").write_text(json.dumps({"test": {"acc": accuracy(number)}}))
+    return root
+
+
+def test_reproduce_mini_tables_hold_three_runs_per_ablation_row_for_each_source(tmp_path):
+    from experiments.reproduce_mini import SOURCES, check_counts, planned_jobs, write_tables
+
+    sweeps: dict[str, dict[str, Path]] = {"ablation": {}, "scale_factor": {}}
+    for source in SOURCES:
+        for experiment in sweeps:
+            jobs = planned_jobs(experiment, _mini(experiment, source, tmp_path))
+            sweep = _fake_sweep(experiment, jobs, tmp_path / "multirun" / source / experiment,
+                                lambda n: 0.5 + 0.01 * n)
+            assert check_counts(experiment, sweep, len(jobs)) == len(jobs)
+            sweeps[experiment][source] = sweep
+    written = write_tables(sweeps, tmp_path / "out", "Budget: test.")
+    records = list(csv.DictReader(io.StringIO(written["ablation.csv"].read_text())))
+    assert [(r["data"], r["setting"]) for r in records] == [
+        (SOURCES[s][0], setting) for s in SOURCES for setting in ("no GGR", "no RFBM", "no MDAFN", "all")]
+    assert all(r["runs"] == "3" and r["failed"] == "0" and float(r["mean"]) > 0 for r in records)
+    scale = list(csv.DictReader(io.StringIO(written["scale_factor.csv"].read_text())))
+    assert len(scale) == 2 * 5 * 2 and all(r["runs"] == "2" for r in scale)
+    assert "Budget: test." in written["ablation.md"].read_text()
+    assert written["scale_factor_decision.md"].read_text().startswith("# Default Gaussian setting from the T sweep")
+    assert matplotlib.image.imread(written["scale_factor.png"]).shape[1] > 1000  # one panel per source
+    with pytest.raises(RuntimeError, match="20 planned"):
+        check_counts("scale_factor", sweeps["ablation"]["cornell"], 20)
+
+
+def test_scale_factor_decision_follows_the_rule_on_a_worked_example():
+    """A: (16, pixels) means 90 / 60 → 75 overall, std 1 / 1; B: (8, relative) 80 / 66 → 73, std 2 / 8;
+    C: (4, pixels) 70 / 50 → 60.  A has the best overall mean but B beats it on source 2 by 6 > 1 (A's std)
+    → passed over; B is beaten on source 1 by A by 10 > 2 → passed over; C is beaten everywhere → the rule
+    finds none and keeps the best mean, A.  Widen B's std on source 1 to 11 and B is chosen."""
+    from experiments.reproduce_mini import decide_scale_factor
+    from experiments.tables import Cell
+
+    def cell(mean: float, std: float) -> Cell:
+        return Cell(values=[mean - std / 2**0.5, mean + std / 2**0.5])  # two runs: sample std = std
+
+    a, b, c = (16, "pixels"), (8, "relative"), (4, "pixels")
+    cells = {"one": {a: cell(90, 1), b: cell(80, 2), c: cell(70, 1)},
+             "two": {a: cell(60, 1), b: cell(66, 8), c: cell(50, 1)}}
+    chosen, lines = decide_scale_factor(cells)
+    assert chosen == a and lines[0].startswith("passed over: T = 16") and "two: T = 8, relative" in lines[0]
+    assert lines[1].startswith("passed over: T = 8") and lines[-1].startswith("every setting is beaten")
+    cells["one"][b] = cell(80, 11)
+    chosen, lines = decide_scale_factor(cells)
+    assert chosen == b and lines[-1].startswith("chosen: T = 8, sigma = relative")
