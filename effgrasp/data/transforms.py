@@ -31,8 +31,8 @@ mask is resampled as a 0..1 fraction and thresholded at ½.  The source → outp
 recovered from three reference keypoints that go through the same pipeline.  Then, with ``photometric``,
 depth gets Gaussian noise of ``depth_noise`` metres where it is valid (finite and > 0; albumentations'
 ``GaussNoise`` clips float images to [0, 1], so :func:`add_depth_noise` draws it with OpenCV) and
-small rectangular holes set to 0 (:func:`punch_holes`), which :func:`effgrasp.data.files.inpaint_depth` fills as the readers fill
-sensor holes — no NaN or 0 reaches the network.
+small rectangular holes set to 0 (:func:`punch_holes`), which :func:`effgrasp.data.files.inpaint_depth`
+fills as the readers fill sensor holes — no NaN or 0 reaches the network.
 
 In both paths a grasp whose centre (the mean of its four vertices) falls outside the output image
 (``[-½, S-½)`` per axis) is dropped.  Randomness: ``numpy.random.SeedSequence([seed, epoch, index])`` seeds
@@ -456,8 +456,8 @@ def punch_holes(depth: np.ndarray, max_holes: int, max_size: int, seed: int) -> 
     height, width = depth.shape
     count = int(rng.integers(1, max_holes + 1))
     sizes = rng.integers(2, max(2, max_size) + 1, size=(count, 2))  # (w, h)
-    x0 = (rng.random(count) * (width - sizes[:, 0] + 1)).astype(np.int64)
-    y0 = (rng.random(count) * (height - sizes[:, 1] + 1)).astype(np.int64)
+    x0 = (rng.random(count) * np.maximum(width - sizes[:, 0] + 1, 0)).astype(np.int64)
+    y0 = (rng.random(count) * np.maximum(height - sizes[:, 1] + 1, 0)).astype(np.int64)
     boxes = np.stack([x0, y0, np.minimum(x0 + sizes[:, 0], width), np.minimum(y0 + sizes[:, 1], height)], 1)
     depth = depth.copy()
     for bx0, by0, bx1, by1 in boxes:
