@@ -30,6 +30,9 @@ import torch  # noqa: E402
 from effgrasp.geometry import grasps_to_polygons  # noqa: E402
 from effgrasp.representation import decode, encode_gaussian  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run_all import wait_for_quiet  # noqa: E402, I001  (benchmarks/ is not a package)
+
 REPO = Path(__file__).resolve().parents[1]
 OLD_COMMIT = "90cf5e5"
 
@@ -77,10 +80,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    waited = time.monotonic()
-    while os.getloadavg()[0] >= 0.5 and time.monotonic() - waited < 300:  # a quiet machine, as run_all waits
-        time.sleep(5)
-    load = os.getloadavg()[0]
+    load = wait_for_quiet(300.0)
     batch, previous = decoder_batch(), old_decode()
     new_top, old_top = decode(batch, k=5), previous(batch, k=5)
     same = torch.equal(new_top[:, :, :2], old_top[:, :, :2])

@@ -15,7 +15,8 @@ bf16-mixed where the CPU has bf16 matrix instructions, else 32-true).
 
 Writes into ``--out``: ``tta.md`` (table), ``tta.csv`` (every validation of every run), ``tta.png`` (the
 curves) and ``runs/<net>-<precision>/`` (each run's directory with its ``metrics.json``). Scenes are generated
-once into ``--data-dir`` and reused. Timings need a quiet machine: the 1-minute load average before each run
+once into ``--data-dir`` and reused. Timings need a quiet machine: each run starts once the 1-minute load
+average is below 0.5 (waiting up to ``QUIET_WAIT_S``, so the previous run's load has decayed), and that load
 is recorded in the table (run nothing else meanwhile).
 """
 
@@ -34,6 +35,11 @@ import lightning as L
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+from run_all import wait_for_quiet  # noqa: E402  (benchmarks/ is not a package)
+
+QUIET_WAIT_S = 300.0
 NETS = {"effgrasp": "EffGraspNet", "grconvnet": "GR-ConvNet", "ggcnn2": "GG-CNN2"}
 PRECISION_OVERRIDES = {"fp32": ["trainer.precision=32-true", "module.channels_last=false"], "default": []}
 THRESHOLDS = (0.5, 0.8, 0.9)
@@ -87,7 +93,7 @@ def run_one(net: str, precision: str, seconds: float, roots: tuple[Path, Path], 
             "+callbacks.val_clock._target_=time_to_accuracy.ValClock", f"+callbacks.val_clock.path={clock}",
             *PRECISION_OVERRIDES[precision]]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
-    load = os.getloadavg()[0]
+    load = wait_for_quiet(QUIET_WAIT_S)  # the previous run's load decays first (about a minute)
     started = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "effgrasp.train", *args], cwd=REPO, env=env,
                           capture_output=True, text=True)
