@@ -44,23 +44,26 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from experiments.plot_scale_factor import plot_scale_factor
-from experiments.reproduce_smoke import run_sweep
+from experiments.reproduce_smoke import ensure_scenes, run_sweep
 from experiments.tables import Cell, build_table, concat_tables, find_jobs, scale_factor_cells
 
 REPO = Path(__file__).resolve().parents[1]
-CONF_DIR = REPO / "conf"
 RESOLUTION = 96
 SYNTH_SCENES = {"train": 120, "test": 40}
+EPOCHS = {"synthetic": 10, "cornell": 40}
 RUN_CAP = "00:00:04:00"
 MINI = ["model=effgrasp_lite", f"data.output_size={RESOLUTION}", "data.batch_size=8", "data.modality=rgbd",
         f"++trainer.max_time={RUN_CAP}", "trainer.enable_progress_bar=false", "~callbacks.progress_bar",
         "trainer.enable_model_summary=false", "logger=csv"]
-# source -> (label in the tables, overrides; {out} and {cornell} are filled in)
+# source -> (label in the tables, its budget in the caption, overrides; {out} and {cornell} are filled in)
 SOURCES = {
     "synthetic": ("Synthetic (unseen test objects)",
-                  ["data=synthetic", "paths.data_dir={out}/data", "data.split=image", "trainer.max_epochs=10"]),
-    "cornell": ("Cornell, object-wise (shared images)",
-                ["data=cornell", "data.root={cornell}", "data.split=object", "trainer.max_epochs=40"]),
+                  f"{EPOCHS['synthetic']} epochs of {SYNTH_SCENES['train']} scenes (15 % val), "
+                  f"{SYNTH_SCENES['test']} test scenes",
+                  ["data=synthetic", "paths.data_dir={out}/data", "data.split=image",
+                   f"trainer.max_epochs={EPOCHS['synthetic']}"]),
+    "cornell": ("Cornell, object-wise (shared images)", f"{EPOCHS['cornell']} epochs",
+                ["data=cornell", "data.root={cornell}", "data.split=object", f"trainer.max_epochs={EPOCHS['cornell']}"]),
 }
 # experiment -> the replicate overrides that replace the full sweep's (seeds; one fold instead of five)
 REPLICATES = {"ablation": ["seed=0,1,2", "data.fold=0"], "scale_factor": ["seed=0,1", "data.fold=0"]}
@@ -69,7 +72,7 @@ EXPERIMENTS = tuple(REPLICATES)
 
 def source_overrides(source: str, out: Path, cornell_root: Path) -> list[str]:
     """The data overrides of ``source`` with the output and Cornell folders filled in."""
-    _, overrides = SOURCES[source]
+    *_, overrides = SOURCES[source]
     return [o.format(out=out.resolve(), cornell=cornell_root.resolve()) for o in overrides]
 
 
@@ -86,35 +89,19 @@ def planned_jobs(experiment: str, overrides: Sequence[str]) -> list[list[str]]:
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    import effgrasp.config  # noqa: F401  (registers the resolvers the config uses)
+    from effgrasp.config import CONF_DIR  # (importing it also registers the resolvers the config uses)
 
     parser = OverridesParser.create()
     plain = [o for o in overrides if not parser.parse_override(o).is_sweep_override()]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="train", overrides=[f"experiment={experiment}", *plain], return_hydra_config=True)
     params = [f"{key}={value}" for key, value in (cfg.hydra.sweeper.params or {}).items()]
     return BasicSweeper.split_arguments(parser.parse_overrides([*params, *overrides]), None)[0]
 
 
-def ensure_scenes(data_dir: Path) -> None:
-    """Render the synthetic train (train objects) and test (unseen objects) scenes unless present."""
-    from effgrasp.synth import generate_scenes
-
-    for part, seed in (("train", 0), ("test", 1)):
-        folder, count = data_dir / "synthetic" / part, SYNTH_SCENES[part]
-        if folder.is_dir() and sum(1 for p in folder.iterdir() if p.is_dir()) >= count:
-            continue
-        print(f"reproduce-mini: rendering {count} {part} scenes at {RESOLUTION} px in {folder}", flush=True)
-        generate_scenes(folder, count, res=RESOLUTION, seed=seed, objects=part, progress=False)
-
-
 def caption(sources: Sequence[str], minutes: float, jobs: int, capped: int) -> str:
     """The budget line of both tables."""
-    epochs = {s: next(o for o in SOURCES[s][1] if o.startswith("trainer.max_epochs")).split("=")[1] for s in sources}
-    parts = [f"{SOURCES[s][0]}: {epochs[s]} epochs" for s in sources]
-    if "synthetic" in sources:
-        parts[list(sources).index("synthetic")] += (f" of {SYNTH_SCENES['train']} scenes (15 % val), "
-                                                    f"{SYNTH_SCENES['test']} test scenes")
+    parts = [f"{SOURCES[s][0]}: {SOURCES[s][1]}" for s in sources]
     text = (f"Budget: effgrasp_lite (EffGraspNet, width 0.25) at {RESOLUTION}², batch 8, default precision, "
             f"{jobs} single-thread jobs in parallel on a 2-core CPU; " + "; ".join(parts)
             + f"; whole target {minutes:.0f} min wall.")
@@ -143,7 +130,7 @@ def reproduce_mini(out: Path | str, cornell_root: Path | str, sources: Sequence[
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     if "synthetic" in sources:
-        ensure_scenes(out / "data")
+        ensure_scenes(out / "data", SYNTH_SCENES, RESOLUTION, label="reproduce-mini")
     if "cornell" in sources and not any(cornell_root.glob("*/pcd*cpos.txt")):
         raise FileNotFoundError(f"{cornell_root}: no Cornell folders (NN/pcdXXXXcpos.txt); pass --cornell-root")
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

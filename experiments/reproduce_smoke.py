@@ -31,16 +31,20 @@ TINY = ["data=synthetic", "model=effgrasp_lite", f"data.output_size={RESOLUTION}
         "~callbacks.progress_bar", "trainer.enable_model_summary=false", "callbacks.lr_monitor=null"]
 
 
-def ensure_scenes(data_dir: Path) -> None:
-    """Generate the tiny synthetic train/test scenes under ``data_dir/synthetic`` unless present."""
+def ensure_scenes(data_dir: Path, counts: dict[str, int] | None = None, res: int = RESOLUTION,
+                  label: str = "reproduce-smoke") -> None:
+    """Render synthetic scenes under ``data_dir/synthetic/{train,test}`` (train objects, seed 0; unseen test
+    objects, seed 1) unless that many are there; ``counts``: ``{"train": n, "test": m}`` (default: the
+    smoke's), ``res``: image side in pixels."""
     from effgrasp.synth import generate_scenes
 
-    for part, count, seed in (("train", TRAIN_SCENES, 0), ("test", TEST_SCENES, 1)):
-        folder = data_dir / "synthetic" / part
+    counts = counts or {"train": TRAIN_SCENES, "test": TEST_SCENES}
+    for part, seed in (("train", 0), ("test", 1)):
+        folder, count = data_dir / "synthetic" / part, counts[part]
         if folder.is_dir() and sum(1 for p in folder.iterdir() if p.is_dir()) >= count:
             continue
-        print(f"reproduce-smoke: generating {count} {part} scenes at {RESOLUTION} px in {folder}", flush=True)
-        generate_scenes(folder, count, res=RESOLUTION, seed=seed, objects=part, progress=False)
+        print(f"{label}: generating {count} {part} scenes at {res} px in {folder}", flush=True)
+        generate_scenes(folder, count, res=res, seed=seed, objects=part, progress=False)
 
 
 def run_sweep(experiment: str, sweep_dir: Path, overrides: Sequence[str], label: str = "reproduce-smoke",
