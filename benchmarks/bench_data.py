@@ -171,17 +171,17 @@ def measure(root: Path | None = None, passes: int = 3) -> dict[str, dict]:
 
 
 def stage_breakdown(dataset: CornellDataset, passes: int) -> dict[str, float]:
-    """ms/sample of the stages of ``dataset[i]`` with a warm cache: read, augment (geometry and photometric),
-    normalise, encode."""
+    """ms/sample of the stages of ``dataset[i]`` with a warm cache: read (the cached train canvas), augment
+    (the random geometry and photometric part), normalise, encode."""
     for index in range(len(dataset)):
         dataset[index]
     totals = dict.fromkeys(("read (cache)", "augment", "normalise", "encode"), 0.0)
     for epoch in range(passes):
         for index in range(len(dataset)):
             t0 = time.perf_counter()
-            raw = dataset.read(index)
+            canvas = dataset._canvas(index)
             t1 = time.perf_counter()
-            warped = dataset.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, epoch)
+            warped = dataset.transform.augment_canvas(canvas, dataset.records[index].polygons, index, epoch)
             t2 = time.perf_counter()
             network_input(warped.rgb, warped.depth, dataset.modality)
             t3 = time.perf_counter()

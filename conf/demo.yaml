@@ -19,8 +19,10 @@ output_size: 160
 model: effgrasp_lite
 epochs: 20
 batch_size: 8
-# Hard cap on the training time (Lightning's max_time, DD:HH:MM:SS).
-max_time: "00:00:11:00"
+# A safety net on the training time only (Lightning's max_time, DD:HH:MM:SS): the demo stops after
+# `epochs`, so its figures do not depend on how fast the host is that day (20 epochs take 9-12 min on
+# a 2-core CPU; a tighter cap stopped a busy day's run at 15-18 epochs and 89-91 % top-1).
+max_time: "00:00:30:00"
 # How many test scenes get a PNG of input, maps and top grasp.
 figures: 4
 # Any further overrides of the train config.

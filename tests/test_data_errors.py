@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 import tifffile
+import torch
 
 import effgrasp.data.files as files
 from effgrasp.data import DatasetError
@@ -168,6 +169,26 @@ def test_memory_cache_decodes_once(synthetic_root: Path, tmp_path: Path, monkeyp
     uncached = JacquardDataset(root, cache=None)
     uncached[1], uncached[1]
     assert calls == {"imread": 6, "tiff": 3}
+
+
+@pytest.mark.parametrize("mode", ["memory", "disk"])
+def test_train_reader_caches_its_canvas_and_gives_the_uncached_items(
+    synthetic_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    root, _ = scenes_copy(synthetic_root, tmp_path)
+    settings = dict(output_size=96, augment=True, seed=3)
+    uncached = JacquardDataset(root, cache=None, **settings)
+    dataset = JacquardDataset(root, cache=mode, cache_dir=tmp_path / "cache", **settings)
+    calls = count_decodes(monkeypatch)
+    for epoch in (0, 1, 2):
+        cached, reference = dataset[(epoch, 1)], uncached[(epoch, 1)]
+        for name in ("image", "q", "cos", "sin", "width", "polygons"):
+            assert torch.equal(cached[name], reference[name]), (epoch, name)
+    assert calls == {"imread": 2 + 6, "tiff": 1 + 3}  # the cached reader decoded once, the other each time
+    assert dataset.cache.misses == 1 and dataset.cache.hits == 2
+    entry = dataset._canvas(1)  # the entry is the canvas at the output scale, not the 128² source
+    assert entry["rgb"].shape == (96, 96, 3) and entry["depth"].shape == (96, 96)
+    assert dataset.read(1).rgb.shape[:2] == (128, 128)  # the decoded arrays are another entry
 
 
 def test_disk_cache_is_shared_across_instances_and_keyed_by_mtime(

@@ -47,7 +47,8 @@ class GraspDataset(Dataset):
         representation: callable ``(polygons (N, 4, 2) tensor, (S, S)) -> dict(q, cos, sin, width)`` of
             ``(S, S)`` tensors; ``None`` → ``effgrasp.representation.GaussianEncoder()``.
         augment: random zoom / rotation / flip / translation (:mod:`effgrasp.data.transforms`, albumentations).
-        cache: ``"memory"``, ``"disk"`` or ``None`` (:mod:`effgrasp.data.cache`).
+        cache: ``"memory"``, ``"disk"`` or ``None`` (:mod:`effgrasp.data.cache`).  With ``augment`` the cache
+            keeps each sample's train canvas (`SampleTransform.canvas`), else the decoded arrays.
         cache_dir: folder of the disk cache.
         seed: seed of the augmentation (item ``i`` at epoch ``e`` draws from ``SeedSequence([seed, e, i])``).
         photometric: with ``augment``, also rgb colour jitter and depth noise / holes (never without it).
@@ -148,9 +149,7 @@ class GraspDataset(Dataset):
         """
         record = self.records[index]
         arrays = self.cache.get(self._source_files(record), lambda: self._decode(record))
-        shapes = {k: a.shape[:2] for k, a in arrays.items() if a is not None}
-        if len(set(shapes.values())) > 1:
-            raise DatasetError(f"{record.depth_path or record.rgb_path}: image sizes differ {shapes}")
+        self._check_shapes(arrays, record)
         return RawSample(
             rgb=arrays.get("rgb"),
             depth=arrays.get("depth"),
@@ -161,11 +160,36 @@ class GraspDataset(Dataset):
             path=record.rgb_path,
         )
 
+    @staticmethod
+    def _check_shapes(arrays: dict[str, np.ndarray | None], record: SampleRecord) -> None:
+        shapes = {k: a.shape[:2] for k, a in arrays.items() if a is not None}
+        if len(set(shapes.values())) > 1:
+            raise DatasetError(f"{record.depth_path or record.rgb_path}: image sizes differ {shapes}")
+
+    def _canvas(self, index: int) -> dict[str, np.ndarray | None]:
+        """The train transform's deterministic first step of sample ``index``, cached in its place.
+
+        The cache keeps this canvas (at the output scale, not the source's) instead of the decoded arrays.
+        """
+        record = self.records[index]
+
+        def load() -> dict[str, np.ndarray | None]:
+            arrays = self._decode(record)
+            self._check_shapes(arrays, record)
+            rgb, depth, mask = (arrays.get(name) for name in ("rgb", "depth", "mask"))
+            return self.transform.canvas(rgb, depth, mask, record.polygons)
+
+        return self.cache.get(self._source_files(record), load, tag=self.transform.canvas_tag(record.polygons))
+
     def __getitem__(self, key: int | tuple[int, int]) -> dict:
         epoch, index = key if isinstance(key, tuple) else (self.epoch, key)
         index = int(index)
-        raw = self.read(index)
-        warped = self.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, int(epoch))
+        if self.augment:
+            polygons = self.records[index].polygons
+            warped = self.transform.augment_canvas(self._canvas(index), polygons, index, int(epoch))
+        else:
+            raw = self.read(index)
+            warped = self.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, int(epoch))
         polygons = torch.from_numpy(warped.polygons)
         maps = self.representation(polygons, (self.output_size, self.output_size))
         item = {"image": torch.from_numpy(network_input(warped.rgb, warped.depth, self.modality))}

@@ -1,7 +1,9 @@
-"""Caching of decoded sample arrays (before any transform), in memory or as ``.npz`` files on disk.
+"""Caching of decoded sample arrays, in memory or as ``.npz`` files on disk.
 
 A cache entry is keyed by the source files it was decoded from: absolute path, modification time (ns) and
-size of each, so an edited or replaced file is decoded again.
+size of each, so an edited or replaced file is decoded again; and by a ``tag`` naming what was computed from
+them (empty: the decoded arrays; the train readers keep the deterministic first step of their augmentation
+instead, `effgrasp.data.transforms.SampleTransform.canvas`, tagged with its settings).
 
 - ``"memory"``: a dict in the dataset object.  With ``num_workers > 0`` every DataLoader worker holds its
   own copy (workers are forked processes), so each worker decodes a file once; the cache lives as long as
@@ -54,13 +56,13 @@ class ArrayCache:
         self.hits = 0
         self.misses = 0
 
-    def get(self, paths: Sequence[Path], load: Callable[[], Arrays]) -> Arrays:
-        """Arrays decoded from ``paths`` by ``load`` (a dict of arrays or ``None``), cached by
-        :func:`file_key`."""
+    def get(self, paths: Sequence[Path], load: Callable[[], Arrays], tag: str = "") -> Arrays:
+        """Arrays computed from ``paths`` by ``load`` (a dict of arrays or ``None``), cached by
+        :func:`file_key` and ``tag`` (what ``load`` computes, for entries other than the decoded files)."""
         if self.mode is None:
             self.misses += 1
             return load()
-        key = file_key(paths)
+        key = file_key(paths) + (f"\n{tag}" if tag else "")
         if self.mode == "memory":
             if key in self.memory:
                 self.hits += 1

@@ -13,7 +13,10 @@ bilinear sampling does not alias.
 **Train** (``augment=True``): one ``albumentations.Compose`` on a *canvas* — the source image (for the
 legacy ``gt_center`` crop, the largest window of it centred on the crop centre), first resized with
 ``cv2.resize`` to ``resolution`` canvas pixels per output pixel (bilinear; area below ½, as the eval path)
-— with the polygon corners as keypoints (``KeypointParams("xy", remove_invisible=False)``):
+— with the polygon corners as keypoints (``KeypointParams("xy", remove_invisible=False)``).  The canvas
+(:meth:`SampleTransform.canvas`) has no random part, so the readers' cache keeps it in place of the decoded
+arrays (`effgrasp.data.base.GraspDataset`; a 300 × 400 canvas instead of Cornell's 480 × 640 source, and no
+resize per item); the random part is :meth:`SampleTransform.augment_canvas`:
 
 1. ``HorizontalFlip`` with probability ½ (with rotation by any angle this also covers vertical flips);
 2. ``Affine`` about the canvas centre (= the crop centre): magnification ``m ~ U(1/z_max, 1/z_min)`` with
@@ -274,7 +277,7 @@ class SampleTransform:
         reference = next(a for a in (rgb, depth, mask) if a is not None)
         matrix = self.matrix(reference.shape[:2], polygons)
         if self.augment:
-            return self._augmented(rgb, depth, mask, polygons, matrix, _seeds(self.seed, epoch, index))
+            return self.augment_canvas(self.canvas(rgb, depth, mask, polygons), polygons, index, epoch)
         size = (self.output_size, self.output_size)
         reduced_matrix, reduced_size = prescale_matrix(matrix, reference.shape[:2])
         warped: dict[str, np.ndarray | None] = {"rgb": None, "depth": None, "mask": None}
@@ -343,17 +346,27 @@ class SampleTransform:
             )
         return self._pipelines[key]
 
-    def _augmented(
-        self,
-        rgb: np.ndarray | None,
-        depth: np.ndarray | None,
-        mask: np.ndarray | None,
-        polygons: np.ndarray,
-        eval_matrix: np.ndarray,
-        seeds: tuple[int, int, int],
-    ) -> WarpedSample:
-        """The albumentations path (module docstring); ``eval_matrix`` gives the crop's centre and scale."""
+    def canvas_tag(self, polygons: np.ndarray) -> str:
+        """What :meth:`canvas` depends on besides the source files: a cache-key suffix (``ArrayCache.get``)."""
+        tag = f"canvas S={self.output_size} crop={self.crop} crop_size={self.crop_size} res={self.resolution}"
+        if self.crop == "gt_center" and len(polygons):
+            tag += " centre=" + ",".join(f"{v:.4f}" for v in polygon_centres(polygons).mean(axis=0))
+        return tag
+
+    def canvas(
+        self, rgb: np.ndarray | None, depth: np.ndarray | None, mask: np.ndarray | None, polygons: np.ndarray
+    ) -> dict[str, np.ndarray | None]:
+        """The deterministic first step of the train path, which a cache can keep (see the module docstring).
+
+        The window of the source centred on the crop centre, reduced to ``resolution`` canvas pixels per
+        output pixel, the mask as a float32 0..1 fraction.
+
+        Returns:
+            ``{"rgb", "depth", "mask"}`` canvas arrays (None where absent), ``"to_canvas"``: the ``(3, 3)``
+            source → canvas matrix, ``"side"``: ``()`` float64, the eval crop's side in canvas pixels.
+        """
         source_shape = next(a for a in (rgb, depth, mask) if a is not None).shape[:2]
+        eval_matrix = self.matrix(source_shape, polygons)
         centre = np.linalg.solve(eval_matrix[:2, :2], [(self.output_size - 1) / 2.0] * 2 - eval_matrix[:2, 2])
         x0, y0, x1, y1 = canvas_window(source_shape, tuple(centre))
         to_canvas = translation(-x0, -y0)  # source → canvas
@@ -374,6 +387,21 @@ class SampleTransform:
                     flags = cv2.INTER_AREA if ratio < 0.5 else cv2.INTER_LINEAR  # as the eval path
                     arrays[name] = cv2.resize(image, size, interpolation=flags)
             side *= rx
+        return {**arrays, "to_canvas": to_canvas, "side": np.float64(side)}
+
+    def augment_canvas(
+        self, canvas: dict[str, np.ndarray | None], polygons: np.ndarray, index: int, epoch: int = 0
+    ) -> WarpedSample:
+        """The random part of the train path on a :meth:`canvas` (not modified); polygons in source px."""
+        return self._augmented(canvas, polygons, _seeds(self.seed, epoch, index))
+
+    def _augmented(
+        self, canvas_arrays: dict[str, np.ndarray | None], polygons: np.ndarray, seeds: tuple[int, int, int]
+    ) -> WarpedSample:
+        """The albumentations path (module docstring) on a :meth:`canvas`."""
+        arrays = {k: canvas_arrays[k] for k in ("rgb", "depth", "mask")}
+        rgb, depth, mask = arrays["rgb"], arrays["depth"], arrays["mask"]
+        to_canvas, side = canvas_arrays["to_canvas"], float(canvas_arrays["side"])
         canvas = next(a for a in arrays.values() if a is not None).shape[:2]
         # three reference points (canvas corners) ride along to recover the matrix
         anchors = np.array([[0.0, 0.0], [canvas[1], 0.0], [0.0, canvas[0]]])
@@ -395,7 +423,7 @@ class SampleTransform:
         warped = {
             "rgb": out["image"] if rgb is not None else None,
             "depth": (out["image"] if rgb is None else out["depth"]) if depth is not None else None,
-            "mask": (out["mask"] >= 0.5).astype(mask.dtype) if mask is not None else None,
+            "mask": (out["mask"] >= 0.5).astype(np.uint8) if mask is not None else None,
         }
         if self.photometric:
             self._perturb(warped, seeds)
