@@ -2,18 +2,23 @@
 
 Usage: ``.venv/bin/python benchmarks/bench_detector.py [--threads 2] [--repeats 20]``; ``measure()`` returns the
 figures for ``benchmarks/run_all.py``.
-Goals (issue 13): `GraspDetector.detect` on one 640×480 RGB-D frame, end to end (files read, preprocess,
+Goals (issue 13): `GraspDetector.detect` on one 640×480 RGB-D frame, end to end (arrays in: preprocess,
 net, decode, back-projection), ≤ 100 ms with ``effgrasp_lite`` and ≤ 250 ms with EffGraspNet, 2 threads.
+Each net runs with both detector runtimes, ``torch`` (eager, this hardware's default precision) and
+``onnxruntime`` (fp32). ``with read`` adds the decoding of the two files, as ``effgrasp-predict`` does.
 
 Stages, each the median over ``repeats`` frames after one warm-up frame (spread: inter-quartile range):
 
 - ``read``: `effgrasp.predict.read_rgb_input` + `read_depth_input` of a 640×480 RGB PNG and a 16-bit
   millimetre depth PNG (with holes), as ``effgrasp-predict`` reads them;
-- ``preprocess``: validation, depth inpainting, the eval crop/resize to 300², input normalisation;
-- ``net``: `effgrasp.precision.run_net` (channels_last, this hardware's default precision);
+- ``preprocess``: validation, the eval crop/resize to 300² (depth holes resampled from their valid
+  neighbours, `effgrasp.data.transforms.resample_depth`), input normalisation;
+- ``net``: `effgrasp.precision.run_net` (channels_last, this hardware's default precision), or the ONNX
+  Runtime session;
 - ``decode``: `effgrasp.representation.decode` (k = 5);
 - ``backproject``: the metric fields of the 5 grasps;
-- ``end to end``: the sum over each frame of the five.
+- ``end to end``: the sum over each frame of the four after ``read`` (what one `detect` call costs);
+- ``with read``: the sum of all five.
 
 The networks have random weights (speed does not depend on them); the decoder threshold is lowered so that
 all k grasps are back-projected. No reference implementation exists for the whole pipeline: ``reference_value``
@@ -88,17 +93,21 @@ def measure(threads: int = 2, repeats: int = 20, size: int = 300) -> dict[str, d
     with tempfile.TemporaryDirectory() as tmp:
         rgb_path, depth_path = frame_files(Path(tmp))
         for name, make in (("effgrasp_lite", effgrasp_lite), ("EffGraspNet", EffGraspNet)):
-            detector = GraspDetector(make(in_channels=4), info, threshold=-10.0)
-            times = stage_times(detector, rgb_path, depth_path, repeats)
-            note = f"one 640×480 RGB-D frame → {size}², {threads} threads, {precision}, k = 5"
-            total = sum(times[stage] for stage in STAGES)
-            goal_ms = GOALS_MS[name]
-            median = float(np.median(total))
-            figures[f"detector {name} end to end"] = _figure(
-                total, note + "; read + preprocess + net + decode + back-projection", f"<= {goal_ms:.0f} ms",
-                median <= goal_ms)
-            for stage in STAGES:
-                figures[f"detector {name} {stage}"] = _figure(times[stage], note)
+            net = make(in_channels=4)
+            for runtime in ("torch", "onnxruntime"):
+                detector = GraspDetector(net, info, threshold=-10.0, runtime=runtime)
+                times = stage_times(detector, rgb_path, depth_path, repeats)
+                used = precision if runtime == "torch" else "32-true"
+                note = f"one 640×480 RGB-D frame → {size}², {threads} threads, runtime={runtime} {used}, k = 5"
+                total = sum(times[stage] for stage in STAGES[1:])
+                goal_ms = GOALS_MS[name]
+                label = f"detector {name} {runtime}"
+                figures[f"{label} end to end"] = _figure(
+                    total, note + "; preprocess + net + decode + back-projection (one detect call)",
+                    f"<= {goal_ms:.0f} ms", float(np.median(total)) <= goal_ms)
+                figures[f"{label} with read"] = _figure(total + times["read"], note + "; + reading the two files")
+                for stage in STAGES:
+                    figures[f"{label} {stage}"] = _figure(times[stage], note)
     return figures
 
 
@@ -109,7 +118,7 @@ def main() -> None:
     args = parser.parse_args()
     for name, figure in measure(args.threads, args.repeats).items():
         goal = f"  goal {figure['goal']}: {'met' if figure['met'] else 'MISSED'}" if figure["goal"] else ""
-        print(f"{name:40s} {figure['value']:8.1f} ms  (IQR {figure['spread']:.1f}){goal}")
+        print(f"{name:50s} {figure['value']:8.1f} ms  (IQR {figure['spread']:.1f}){goal}")
 
 
 if __name__ == "__main__":

@@ -75,6 +75,18 @@ LIMITS = {
         "of the time in the analytic grasp labelling (`analytic_check`, `_sample_band`: NumPy), then the "
         "TinyRenderer frame and the physics settling. `effgrasp.synth` belongs to the synthetic-data engineer."),
     "simulated grasp trial": "pybullet stepping of the gripper closing and lifting (`effgrasp.sim`).",
+    "detector effgrasp_lite torch end to end": (
+        "the network: eager PyTorch fp32 takes ~85 % of the frame (see its `net` row); on this CPU without "
+        "bf16 units the budget is met with `runtime=onnxruntime` (its own row), whose fused fp32 convolutions "
+        "are ~1.35× faster. Preprocessing (5 ms: hole-aware resampling instead of inpainting the whole frame) "
+        "and decoding (8 ms at batch 1) are the rest."),
+    "detector EffGraspNet torch end to end": (
+        "the network alone is ~2.5× the budget (its `net` row, 31 GMACs at ~100 GFLOP/s fp32 here): the 250 ms "
+        "budget assumed bf16 matrix units (AMX, 4.7× faster forward on the machine the issue was filed on), "
+        "which this CPU lacks (bf16 is emulated and 2.6× slower, see the model rows). Nothing outside the "
+        "network costs more than 10 ms."),
+    "detector EffGraspNet onnxruntime end to end": (
+        "as for the torch runtime: the fp32 network is the frame's cost on a CPU without bf16 units."),
 }
 
 

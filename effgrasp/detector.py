@@ -11,7 +11,9 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 
 1. inputs: ``rgb`` ``(H, W, 3)`` uint8 RGB (uint16, grey and RGBA accepted), ``depth`` ``(H, W)`` in any
    numeric dtype, times ``depth_scale`` = metres (uint16 millimetres from a driver: ``depth_scale=0.001``);
-   holes (0, NaN, inf) are inpainted for the network and ignored for the metric fields.
+   holes (0, NaN, inf) get no weight when the frame is resampled to the network input, where the pixels
+   left without a valid neighbour are inpainted (`effgrasp.data.transforms.resample_depth`); the metric
+   fields ignore them.
 2. the eval transform of training (`effgrasp.data.transforms.SampleTransform`, ``augment=False``): a centre
    square crop resized to the network input ``S × S``. Its side is ``crop_size`` when given, else, with
    ``rescale="auto"``, intrinsics, depth and a checkpoint that records its training pixel scale, the side
@@ -56,8 +58,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from effgrasp.data.files import inpaint_depth
-from effgrasp.data.sample import network_input
+from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import InputError
 from effgrasp.precision import prepare_net, run_net
@@ -66,6 +67,7 @@ from effgrasp.representation import decode
 log = logging.getLogger("effgrasp.detector")
 
 RESCALE_MODES = ("auto", "off")
+RUNTIMES = ("torch", "onnxruntime")
 # Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
 MAX_PLAUSIBLE_DEPTH_M = 20.0
 MIN_PLAUSIBLE_DEPTH_M = 0.02
@@ -389,6 +391,10 @@ class GraspDetector:
         crop_size: side of the centre crop in input pixels (wins over ``rescale``); None: see the module doc.
         threshold: smallest q of a reported grasp; None: the checkpoint's.
         depth_window: radius (pixels) of the depth median at a grasp centre.
+        runtime: ``"torch"`` (eager PyTorch, ``device`` and ``precision`` as given) or ``"onnxruntime"``
+            (the net exported to ONNX in memory and run by ONNX Runtime on the CPU, fp32, torch's thread
+            count: about 1.3× faster than eager fp32 for ``effgrasp_lite`` on a CPU without bf16 units;
+            `benchmarks/bench_detector.py`).
 
     ``timings`` holds the per-stage wall times (ms) of the last call: ``preprocess``, ``net``, ``decode``,
     ``backproject``.
@@ -396,15 +402,27 @@ class GraspDetector:
 
     def __init__(self, net: nn.Module, info: Mapping[str, Any], device: str | torch.device = "cpu",
                  precision: str | None = None, rescale: str = "auto", crop_size: float | None = None,
-                 threshold: float | None = None, depth_window: int = 3) -> None:
+                 threshold: float | None = None, depth_window: int = 3, runtime: str = "torch") -> None:
         if rescale not in RESCALE_MODES:
             raise InputError(f"rescale={rescale!r}: expected one of {', '.join(RESCALE_MODES)}")
+        if runtime not in RUNTIMES:
+            raise InputError(f"runtime={runtime!r}: expected one of {', '.join(RUNTIMES)}")
         self.device = torch.device(device)
-        self.net = prepare_net(net.to(self.device).eval())
+        if runtime == "onnxruntime" and (self.device.type != "cpu" or precision not in (None, "32-true", 32)):
+            raise InputError(f"runtime=onnxruntime runs fp32 on the CPU: got device={device}, "
+                             f"precision={precision} (use runtime=torch for these)")
         self.info = dict(info)
         data = self.info.get("data", {}) or {}
         self.modality = str(data.get("modality", "rgbd"))
         self.output_size = int(data.get("output_size", 300))
+        self.runtime = runtime
+        self.session = None
+        if runtime == "onnxruntime":
+            from effgrasp.export import onnx_session
+
+            self.session = onnx_session(net.eval(), MODALITY_CHANNELS[self.modality], self.output_size)
+            precision = "32-true"
+        self.net = prepare_net(net.to(self.device).eval())
         self.pixel_scale_m = self.info.get("pixel_scale_m")
         self.precision = precision
         self.rescale = rescale
@@ -463,7 +481,7 @@ class GraspDetector:
             crop = scale_aware_crop(self.output_size, float(self.pixel_scale_m), camera, plane_depth(metres))
         transform = SampleTransform(output_size=self.output_size, crop_size=crop, augment=False)
         net_rgb = image if self.needs_rgb else None
-        net_depth = inpaint_depth(metres) if self.needs_depth else None
+        net_depth = metres if self.needs_depth else None  # holes: resample_depth, in the transform
         warped = transform(net_rgb, net_depth, None, np.zeros((0, 4, 2), np.float32), index=0)
         side = float(crop) if crop is not None else float(min(reference.shape[:2]))
         return network_input(warped.rgb, warped.depth, self.modality), metres, camera, warped.matrix, side
@@ -494,8 +512,14 @@ class GraspDetector:
                     for i in range(count)]
         batch = torch.from_numpy(np.stack([p[0] for p in prepared])).to(self.device)
         t_net = time.perf_counter()
-        with torch.no_grad():
-            maps = run_net(self.net, batch, self.precision)
+        if self.session is not None:
+            from effgrasp.export import OUTPUT_NAMES
+
+            outputs = self.session.run(list(OUTPUT_NAMES), {"image": batch.numpy()})
+            maps = {name: torch.from_numpy(value) for name, value in zip(OUTPUT_NAMES, outputs, strict=True)}
+        else:
+            with torch.no_grad():
+                maps = run_net(self.net, batch, self.precision)
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         t_decode = time.perf_counter()

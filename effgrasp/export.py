@@ -12,7 +12,9 @@ Inputs: ``image`` (B, C, S, S) float32; outputs ``q``, ``cos``, ``sin``, ``width
 from __future__ import annotations
 
 import logging
+import tempfile
 from pathlib import Path
+from typing import Any
 
 import hydra
 import numpy as np
@@ -49,6 +51,29 @@ def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: i
     dynamic = {"image": {0: "batch"}, **{name: {0: "batch"} for name in OUTPUT_NAMES}}
     torch.onnx.export(wrapped, (example,), str(out), input_names=["image"], output_names=list(OUTPUT_NAMES),
                       dynamic_axes=dynamic, opset_version=opset, dynamo=False)
+
+
+def onnx_session(net: nn.Module, in_channels: int, size: int, threads: int | None = None) -> Any:
+    """An ONNX Runtime CPU session of ``net`` (exported in memory as `export_onnx` writes it).
+
+    Args:
+        net: a grasp network (fp32 weights).
+        in_channels, size: the input ``(B, in_channels, size, size)`` it is traced at (B is dynamic).
+        threads: intra-op threads (None: torch's current ``torch.get_num_threads()``).
+    Returns:
+        an ``onnxruntime.InferenceSession``: ``session.run(list(OUTPUT_NAMES), {"image": array})``.
+    """
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "net.onnx"
+        export_onnx(net, path, in_channels, size)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = int(threads or torch.get_num_threads())
+        options.inter_op_num_threads = 1
+        # no busy-waiting of ORT's threads after a run: they would take the CPU from the decoder that follows
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
 def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: int = 2,

@@ -55,9 +55,8 @@ from PIL import Image
 from effgrasp.checks import _check, _int_at_least, check_predict_config
 from effgrasp.config import CONF_DIR, run_entry_point
 from effgrasp.detector import (
-    MAX_PLAUSIBLE_DEPTH_M,  # noqa: F401  (re-exported: the limits of the depth check)
-    MIN_PLAUSIBLE_DEPTH_M,  # noqa: F401
     RESCALE_MODES,
+    RUNTIMES,
     Detection,
     GraspDetector,
     Intrinsics,
@@ -313,6 +312,7 @@ def check_detector_config(cfg: DictConfig) -> None:
     _check(cfg, "", "rescale", lambda v: v in (*RESCALE_MODES, False), "auto or off")
     _check(cfg, "", "batch_size", _int_at_least(1), "integer >= 1")
     _check(cfg, "", "depth_window", _int_at_least(0), "integer >= 0")
+    _check(cfg, "", "runtime", lambda v: v in RUNTIMES, " or ".join(RUNTIMES))
 
 
 def build_detector(cfg: DictConfig) -> GraspDetector:
@@ -321,7 +321,8 @@ def build_detector(cfg: DictConfig) -> GraspDetector:
     return GraspDetector.from_checkpoint(
         cfg.ckpt_path, device=str(cfg.get("device", "cpu")), precision=cfg.get("precision"),
         rescale="off" if rescale is False else str(rescale), crop_size=cfg.get("crop_size"),
-        threshold=cfg.get("threshold"), depth_window=int(cfg.get("depth_window", 3)))
+        threshold=cfg.get("threshold"), depth_window=int(cfg.get("depth_window", 3)),
+        runtime=str(cfg.get("runtime", "torch")))
 
 
 # ----------------------------------------------------------------------------------------------- entry

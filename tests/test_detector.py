@@ -254,3 +254,26 @@ def test_bad_input_gets_one_line_errors(setup):
     assert "depth_scale=0.001" in one_line_error(lambda: detector.detect(rgb, depth * 1000))
     assert "rescale='sometimes'" in one_line_error(
         lambda: GraspDetector.from_checkpoint(setup["ckpt"], rescale="sometimes"))
+    assert "runtime='tensorrt'" in one_line_error(
+        lambda: GraspDetector.from_checkpoint(setup["ckpt"], runtime="tensorrt"))
+    assert "runs fp32 on the CPU" in one_line_error(
+        lambda: GraspDetector.from_checkpoint(setup["ckpt"], runtime="onnxruntime", precision="bf16-mixed"))
+
+
+def test_onnxruntime_detector_gives_the_torch_grasps(setup):
+    """The same frames (a batch of two), fp32 in both: the same grasps, maps equal to float rounding."""
+    frames = [scene_arrays(scene) for scene in setup["scenes"][:2]]
+    rgbs, depths = [f[0] for f in frames], [f[1] for f in frames]
+    cameras = [f[3]["camera"] for f in frames]
+    torch_runs = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, precision="32-true")
+    onnx_runs = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, runtime="onnxruntime")
+    expected = torch_runs.infer_batch(rgbs, depths, k=5, intrinsics=cameras)
+    got = onnx_runs.infer_batch(rgbs, depths, k=5, intrinsics=cameras)
+    for want, have in zip(expected, got, strict=True):
+        for name in want.maps:
+            torch.testing.assert_close(have.maps[name], want.maps[name], atol=1e-4, rtol=0)
+        assert len(have.grasps) == len(want.grasps) == 5
+        for a, b in zip(have.grasps, want.grasps, strict=True):
+            assert (a.cx, a.cy) == pytest.approx((b.cx, b.cy), abs=1e-6)
+            assert a.score == pytest.approx(b.score, abs=1e-4)
+            assert a.position_m == pytest.approx(b.position_m, abs=1e-6)

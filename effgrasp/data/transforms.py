@@ -62,6 +62,7 @@ import numpy as np
 from effgrasp.data.files import inpaint_depth
 
 CROP_MODES = ("center", "gt_center")
+MAX_WINDOWED_HOLES = 32  # fill_holes inpaints each hole in its own window up to this many, else the whole map
 
 
 def crop_resize_matrix(
@@ -281,13 +282,10 @@ class SampleTransform:
         size = (self.output_size, self.output_size)
         reduced_matrix, reduced_size = prescale_matrix(matrix, reference.shape[:2])
         warped: dict[str, np.ndarray | None] = {"rgb": None, "depth": None, "mask": None}
-        for name, image in (("rgb", rgb), ("depth", depth)):
-            if image is not None:
-                if reduced_size is not None:
-                    image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
-                warped[name] = cv2.warpAffine(
-                    image, reduced_matrix[:2], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-                )
+        if rgb is not None:
+            warped["rgb"] = _resample(rgb, reduced_matrix, reduced_size, size)
+        if depth is not None:
+            warped["depth"] = resample_depth(depth, reduced_matrix, reduced_size, size)
         if mask is not None:
             warped["mask"] = cv2.warpAffine(
                 mask, matrix[:2], size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
@@ -439,6 +437,39 @@ class SampleTransform:
             warped["depth"] = fill_holes(depth, boxes=None if had_holes else boxes)
 
 
+def _resample(image: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
+              size: tuple[int, int]) -> np.ndarray:
+    """The eval resampling (:func:`prescale_matrix`'s area resize to ``reduced_size``, then a bilinear warp
+    by ``matrix`` with a replicated border) of an ``(H, W, ...)`` image to ``size`` ``(W, H)``."""
+    if reduced_size is not None:
+        image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
+    return cv2.warpAffine(image, matrix[:2], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def resample_depth(depth: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
+                   size: tuple[int, int]) -> np.ndarray:
+    """:func:`_resample` of an ``(H, W)`` float32 depth map in metres that may have holes (NaN, inf, <= 0).
+
+    A map without holes (what the readers give: they inpaint at the source scale) is resampled as it is.
+    Otherwise the holes get no weight: depth·valid and valid are resampled together and divided (each
+    output pixel is the interpolation of its *valid* source neighbours), and the output pixels with no valid
+    neighbour are inpainted at the output scale (:func:`fill_holes`).  That is what the detector feeds a raw
+    sensor frame through: ~15× cheaper than inpainting the whole 640 × 480 frame first, and the same
+    wherever the holes are isolated pixels (within the sensor's millimetres elsewhere).
+
+    Returns:
+        ``(H', W')`` float32 without holes (zeros when the map is all holes, as ``inpaint_depth``).
+    """
+    if _all_valid(depth):
+        return _resample(depth, matrix, reduced_size, size)
+    depth = depth.astype(np.float32, copy=False)
+    valid = (depth > 0) & (depth < np.inf)  # NaN compares False
+    weight = _resample(valid.view(np.uint8).astype(np.float32), matrix, reduced_size, size)
+    total = _resample(np.where(valid, depth, np.float32(0)), matrix, reduced_size, size)
+    resampled = np.divide(total, weight, out=np.zeros_like(weight), where=weight > 1e-3)
+    return fill_holes(resampled)
+
+
 def add_depth_noise(depth: np.ndarray, std: float, seed: int) -> np.ndarray:
     """``depth + N(0, std²)`` where the depth is valid (finite and > 0); holes are left as they are.
 
@@ -519,6 +550,8 @@ def fill_holes(depth: np.ndarray, margin: int = 4, boxes: np.ndarray | None = No
         if holes.all():
             return np.zeros_like(depth)
         count, _, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=8)
+        if count - 1 > MAX_WINDOWED_HOLES:  # many holes: one inpainting of the whole map is cheaper
+            return inpaint_depth(depth)
         sizes = stats[1:count, :4]
     filled = depth.copy()
     height, width = depth.shape
