@@ -287,7 +287,8 @@ def markdown(results: dict) -> str:
                 if invalid else "every figure was taken on a quiet machine"),
              "- versions: " + ", ".join(f"{k} {v}" for k, v in head["versions"].items()),
              f"- total time: {head['seconds']:.0f} s ("
-             + ", ".join(f"{k} {v:.0f} s" for k, v in head["suite_seconds"].items()) + ")", "",
+             + ", ".join(f"{k} {v:.0f} s" for k, v in head["suite_seconds"].items()) + ")",
+             *([f"- {head['rerun']}"] if head.get("rerun") else []), "",
              "Value = median over the runs; spread = inter-quartile range of the runs (same unit); ratio = "
              "reference / ours for times (a speed-up), ours / reference for rates.", "",
              "| figure | value | unit | spread | reference | ratio | goal | met | runs | load |",
