@@ -77,8 +77,8 @@ LIMITS = {
     "simulated grasp trial": "pybullet stepping of the gripper closing and lifting (`effgrasp.sim`).",
     "detector effgrasp_lite torch end to end": (
         "the network: eager PyTorch fp32 takes ~85 % of the frame (see its `net` row); on this CPU without "
-        "bf16 units the budget is met with `runtime=onnxruntime` (its own row), whose fused fp32 convolutions "
-        "are ~1.35× faster. Preprocessing (5 ms: hole-aware resampling instead of inpainting the whole frame) "
+        "bf16 units `runtime=onnxruntime` (its own row) runs the fp32 net 1.03-1.35× faster (hour to hour) and "
+        "meets the budget. Preprocessing (5 ms: hole-aware resampling instead of inpainting the whole frame) "
         "and decoding (8 ms at batch 1) are the rest."),
     "detector EffGraspNet torch end to end": (
         "the network alone is ~2.5× the budget (its `net` row, 31 GMACs at ~100 GFLOP/s fp32 here): the 250 ms "
