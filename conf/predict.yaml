@@ -39,5 +39,5 @@ save_images: null
 progress: true
 device: cpu
 # torch (eager, `device` and `precision` as set) or onnxruntime (fp32 on the CPU, 1.03-1.3x faster for
-# effgrasp_lite on a CPU without bf16 units; the net is exported to ONNX in memory when the detector is built).
+# effgrasp_lite on a CPU without bf16 units; the net is exported to ONNX when the detector is built).
 runtime: torch
