@@ -393,8 +393,8 @@ class GraspDetector:
         depth_window: radius (pixels) of the depth median at a grasp centre.
         runtime: ``"torch"`` (eager PyTorch, ``device`` and ``precision`` as given) or ``"onnxruntime"``
             (the net exported to ONNX through a temporary file and run by ONNX Runtime on the CPU, fp32,
-            torch's thread count: 1.03-1.3× faster than eager fp32 for ``effgrasp_lite`` on a CPU without bf16 units,
-            `benchmarks/RESULTS.md`).
+            torch's thread count: 1.03-1.3× faster than eager fp32 for ``effgrasp_lite`` on a CPU without
+            bf16 units, `benchmarks/RESULTS.md`).
 
     ``timings`` holds the per-stage wall times (ms) of the last call: ``preprocess``, ``net``, ``decode``,
     ``backproject``.

@@ -54,7 +54,7 @@ def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: i
 
 
 def onnx_session(net: nn.Module, in_channels: int, size: int, threads: int | None = None) -> Any:
-    """An ONNX Runtime CPU session of ``net``, exported by `export_onnx` to a temporary file (deleted once loaded).
+    """An ONNX Runtime CPU session of ``net``, exported by `export_onnx` through a temporary file.
 
     Args:
         net: a grasp network (fp32 weights).
