@@ -179,7 +179,7 @@ def stage_breakdown(dataset: CornellDataset, passes: int) -> dict[str, float]:
     for epoch in range(passes):
         for index in range(len(dataset)):
             t0 = time.perf_counter()
-            canvas = dataset._canvas(index)
+            canvas = dataset.canvas(index)
             t1 = time.perf_counter()
             warped = dataset.transform.augment_canvas(canvas, dataset.records[index].polygons, index, epoch)
             t2 = time.perf_counter()

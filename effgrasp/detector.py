@@ -408,7 +408,8 @@ class GraspDetector:
         if runtime not in RUNTIMES:
             raise InputError(f"runtime={runtime!r}: expected one of {', '.join(RUNTIMES)}")
         self.device = torch.device(device)
-        if runtime == "onnxruntime" and (self.device.type != "cpu" or precision not in (None, "32-true", 32)):
+        fp32 = precision is None or str(precision) in ("32", "32-true")
+        if runtime == "onnxruntime" and (self.device.type != "cpu" or not fp32):
             raise InputError(f"runtime=onnxruntime runs fp32 on the CPU: got device={device}, "
                              f"precision={precision} (use runtime=torch for these)")
         self.info = dict(info)
@@ -418,9 +419,10 @@ class GraspDetector:
         self.runtime = runtime
         self.session = None
         if runtime == "onnxruntime":
-            from effgrasp.export import onnx_session
+            from effgrasp.export import OUTPUT_NAMES, onnx_session
 
             self.session = onnx_session(net.eval(), MODALITY_CHANNELS[self.modality], self.output_size)
+            self.session_outputs = list(OUTPUT_NAMES)
             precision = "32-true"
         self.net = prepare_net(net.to(self.device).eval())
         self.pixel_scale_m = self.info.get("pixel_scale_m")
@@ -513,10 +515,8 @@ class GraspDetector:
         batch = torch.from_numpy(np.stack([p[0] for p in prepared])).to(self.device)
         t_net = time.perf_counter()
         if self.session is not None:
-            from effgrasp.export import OUTPUT_NAMES
-
-            outputs = self.session.run(list(OUTPUT_NAMES), {"image": batch.numpy()})
-            maps = {name: torch.from_numpy(value) for name, value in zip(OUTPUT_NAMES, outputs, strict=True)}
+            outputs = self.session.run(self.session_outputs, {"image": batch.numpy()})
+            maps = {name: torch.from_numpy(v) for name, v in zip(self.session_outputs, outputs, strict=True)}
         else:
             with torch.no_grad():
                 maps = run_net(self.net, batch, self.precision)

@@ -42,10 +42,14 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from experiments.plot_scale_factor import plot_scale_factor
 from experiments.reproduce_smoke import ensure_scenes, run_sweep
 from experiments.tables import Cell, build_table, concat_tables, find_jobs, scale_factor_cells
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 REPO = Path(__file__).resolve().parents[1]
 RESOLUTION = 96
@@ -81,12 +85,21 @@ def mini_overrides(experiment: str, source: str, out: Path, cornell_root: Path) 
     return [*MINI, *source_overrides(source, out, cornell_root), *REPLICATES[experiment]]
 
 
+def sweep_jobs(cfg: DictConfig, arguments: Sequence[str] = ()) -> list[list[str]]:
+    """The jobs Hydra's basic sweeper launches for a composed train config (``return_hydra_config``): its
+    ``hydra.sweeper.params`` with the command-line ``arguments``, a command-line key replacing the swept one."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    params = [f"{key}={value}" for key, value in (cfg.hydra.sweeper.params or {}).items()]
+    return BasicSweeper.split_arguments(OverridesParser.create().parse_overrides([*params, *arguments]), None)[0]
+
+
 def planned_jobs(experiment: str, overrides: Sequence[str]) -> list[list[str]]:
     """The jobs Hydra's basic sweeper launches for ``effgrasp-train -m experiment=<experiment> <overrides>``:
     the experiment's ``hydra.sweeper.params`` with the command-line sweeps, a command-line key replacing the
-    swept one (Hydra's own parser and ``BasicSweeper.split_arguments``)."""
+    swept one (`sweep_jobs`: Hydra's own parser and ``BasicSweeper.split_arguments``)."""
     from hydra import compose, initialize_config_dir
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from effgrasp.config import CONF_DIR  # (importing it also registers the resolvers the config uses)
@@ -95,8 +108,7 @@ def planned_jobs(experiment: str, overrides: Sequence[str]) -> list[list[str]]:
     plain = [o for o in overrides if not parser.parse_override(o).is_sweep_override()]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(config_name="train", overrides=[f"experiment={experiment}", *plain], return_hydra_config=True)
-    params = [f"{key}={value}" for key, value in (cfg.hydra.sweeper.params or {}).items()]
-    return BasicSweeper.split_arguments(parser.parse_overrides([*params, *overrides]), None)[0]
+    return sweep_jobs(cfg, overrides)
 
 
 def caption(sources: Sequence[str], minutes: float, jobs: int, capped: int) -> str:

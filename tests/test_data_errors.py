@@ -186,7 +186,7 @@ def test_train_reader_caches_its_canvas_and_gives_the_uncached_items(
             assert torch.equal(cached[name], reference[name]), (epoch, name)
     assert calls == {"imread": 2 + 6, "tiff": 1 + 3}  # the cached reader decoded once, the other each time
     assert dataset.cache.misses == 1 and dataset.cache.hits == 2
-    entry = dataset._canvas(1)  # the entry is the canvas at the output scale, not the 128² source
+    entry = dataset.canvas(1)  # the entry is the canvas at the output scale, not the 128² source
     assert entry["rgb"].shape == (96, 96, 3) and entry["depth"].shape == (96, 96)
     assert dataset.read(1).rgb.shape[:2] == (128, 128)  # the decoded arrays are another entry
 

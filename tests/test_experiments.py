@@ -12,8 +12,6 @@ import matplotlib.image
 import pytest
 from compose import CONF_DIR
 from hydra import compose, initialize_config_dir
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
@@ -22,6 +20,7 @@ from effgrasp.models.blocks import count_parameters
 from experiments import paper
 from experiments.model_size import measure
 from experiments.plot_scale_factor import plot_scale_factor
+from experiments.reproduce_mini import sweep_jobs
 from experiments.tables import build_table, find_jobs, main, varying_keys
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "sweeps"
@@ -38,13 +37,6 @@ def compose_with_hydra(overrides: list[str]) -> DictConfig:
     """``conf/train.yaml`` with ``overrides``, including the ``hydra`` node (sweeper, launcher, choices)."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name="train", overrides=overrides, return_hydra_config=True)
-
-
-def sweep_jobs(cfg: DictConfig, arguments: list[str] = ()) -> list[list[str]]:
-    """The jobs Hydra's basic sweeper would launch: ``hydra.sweeper.params`` plus command-line sweeps."""
-    params = [f"{key}={value}" for key, value in (cfg.hydra.sweeper.params or {}).items()]
-    overrides = OverridesParser.create().parse_overrides([*params, *arguments])
-    return BasicSweeper.split_arguments(overrides, None)[0]
 
 
 def test_every_experiment_has_an_expected_sweep_size():

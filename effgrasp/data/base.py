@@ -166,7 +166,7 @@ class GraspDataset(Dataset):
         if len(set(shapes.values())) > 1:
             raise DatasetError(f"{record.depth_path or record.rgb_path}: image sizes differ {shapes}")
 
-    def _canvas(self, index: int) -> dict[str, np.ndarray | None]:
+    def canvas(self, index: int) -> dict[str, np.ndarray | None]:
         """The train transform's deterministic first step of sample ``index``, cached in its place.
 
         The cache keeps this canvas (at the output scale, not the source's) instead of the decoded arrays.
@@ -186,7 +186,7 @@ class GraspDataset(Dataset):
         index = int(index)
         if self.augment:
             polygons = self.records[index].polygons
-            warped = self.transform.augment_canvas(self._canvas(index), polygons, index, int(epoch))
+            warped = self.transform.augment_canvas(self.canvas(index), polygons, index, int(epoch))
         else:
             raw = self.read(index)
             warped = self.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, int(epoch))

@@ -275,10 +275,10 @@ class SampleTransform:
         epoch: int = 0,
     ) -> WarpedSample:
         """Warp the arrays (each ``(H, W, ...)`` or None) and map the polygons ``(N, 4, 2)`` source px."""
-        reference = next(a for a in (rgb, depth, mask) if a is not None)
-        matrix = self.matrix(reference.shape[:2], polygons)
         if self.augment:
             return self.augment_canvas(self.canvas(rgb, depth, mask, polygons), polygons, index, epoch)
+        reference = next(a for a in (rgb, depth, mask) if a is not None)
+        matrix = self.matrix(reference.shape[:2], polygons)
         size = (self.output_size, self.output_size)
         reduced_matrix, reduced_size = prescale_matrix(matrix, reference.shape[:2])
         warped: dict[str, np.ndarray | None] = {"rgb": None, "depth": None, "mask": None}
@@ -431,10 +431,10 @@ class SampleTransform:
     def _perturb(self, warped: dict, seeds: tuple[int, int, int]) -> None:
         """Depth part of the photometric step, in place on the ``(S, S)`` output: noise, holes, inpainting."""
         if warped["depth"] is not None:
-            had_holes = not _all_valid(warped["depth"])
-            depth = add_depth_noise(warped["depth"], self.depth_noise, seeds[1])
+            all_valid = _all_valid(warped["depth"])
+            depth = add_depth_noise(warped["depth"], self.depth_noise, seeds[1], all_valid)
             depth, boxes = punch_holes(depth, self.depth_holes, self.hole_size, seeds[2])
-            warped["depth"] = fill_holes(depth, boxes=None if had_holes else boxes)
+            warped["depth"] = fill_holes(depth, boxes=boxes if all_valid else None)
 
 
 def _resample(image: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
@@ -470,20 +470,21 @@ def resample_depth(depth: np.ndarray, matrix: np.ndarray, reduced_size: tuple[in
     return fill_holes(resampled)
 
 
-def add_depth_noise(depth: np.ndarray, std: float, seed: int) -> np.ndarray:
+def add_depth_noise(depth: np.ndarray, std: float, seed: int, all_valid: bool | None = None) -> np.ndarray:
     """``depth + N(0, std²)`` where the depth is valid (finite and > 0); holes are left as they are.
 
     Args:
         depth: ``(H, W)`` float32 metres.
         std: standard deviation, metres.
         seed: seed of OpenCV's generator (which is per thread, so the result depends on the seed only).
+        all_valid: whether ``depth`` has no hole, when the caller knows (None: checked here).
     Returns:
         a new ``(H, W)`` float32 array.
     """
     noise = np.empty(depth.shape, np.float32)
     cv2.setRNGSeed(int(seed) % 2**31)
     cv2.randn(noise, 0.0, float(std))
-    if _all_valid(depth):
+    if _all_valid(depth) if all_valid is None else all_valid:
         return depth + noise
     valid = np.isfinite(depth) & (depth > 0)
     return np.where(valid, depth + noise, depth)
