@@ -24,6 +24,9 @@ ckpt_path: null
 # data.modality are used unless given on the command line (model=..., model.KEY=..., data.modality=...);
 # a layer of another shape is a one-line error naming it. Not a resume: that is ckpt_path (effgrasp/finetune.py).
 init_from: null
+# strict: the checkpoint's input layer must match; adapt: it may take another modality (data.modality=rgbd
+# from a depth-only checkpoint): shared input channels keep their weights, new ones start at zero.
+init_input: strict
 # freeze: encoder keeps the encoder (the models' encoder(): the down-sampling path up to the bottleneck)
 # fixed, BatchNorm included, for the first freeze_epochs epochs; null trains everything from the start.
 freeze: null

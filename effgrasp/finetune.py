@@ -11,6 +11,11 @@
 - ``ckpt_path=last|PATH`` **resumes** a run: weights, optimiser, epoch and callback states, as Lightning
   restores them.  Given both (re-running a fine-tune command with ``ckpt_path=last``), the resumed state wins.
 
+``init_input=adapt`` lets the checkpoint's input layer come from another modality (e.g. ``data.modality=rgbd``
+from a depth-only checkpoint): the channels the two modalities share keep their weights and the new ones
+start at zero, so the run begins with the checkpoint's function and learns to use the added input
+(:func:`adapt_input_weight`); the default ``strict`` keeps the one-line error.
+
 ``freeze=encoder freeze_epochs=N`` keeps the encoder (each model's ``encoder()`` modules: the down-sampling
 path up to the bottleneck) fixed for the first ``N`` epochs — no gradient, BatchNorm statistics frozen —
 and trains it afterwards (:class:`FreezeEncoder`).
@@ -27,11 +32,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torch import nn
 
+from effgrasp.data.sample import CHANNEL_NAMES
 from effgrasp.errors import CheckpointError, ConfigError
 
 log = logging.getLogger("effgrasp.finetune")
 
 FREEZE_CHOICES = ("encoder",)
+INIT_INPUT_CHOICES = ("strict", "adapt")  # init_input: must the checkpoint's input layer match, or be adapted
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -94,16 +101,48 @@ def init_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
     return cfg
 
 
-def load_net_weights(net: nn.Module, path: str | Path) -> nn.Module:
+def adapt_input_weight(weight: torch.Tensor, saved: str, modality: str) -> torch.Tensor:
+    """The first convolution's ``(O, C_saved, k, k)`` weight of a ``saved``-modality net re-laid for
+    ``modality``: each input channel the two share (by name, :data:`CHANNEL_NAMES`) keeps its weights, a new
+    one starts at zero, a dropped one is left out; ``(O, C_new, k, k)``.
+
+    With zero weights on the new channels the adapted net computes exactly what the saved one did, whatever
+    those channels hold, and training then learns to use them (e.g. colour added to a depth-only net).
+    """
+    old, new = CHANNEL_NAMES[saved], CHANNEL_NAMES[modality]
+    out = weight.new_zeros((weight.shape[0], len(new), *weight.shape[2:]))
+    for index, name in enumerate(new):
+        if name in old:
+            out[:, index] = weight[:, old.index(name)]
+    return out
+
+
+def load_net_weights(net: nn.Module, path: str | Path, init_input: str = "strict", modality: str | None = None
+                     ) -> nn.Module:
     """Copy the ``net.*`` weights of checkpoint ``path`` into ``net`` (in place; returns it).
+
+    ``init_input="adapt"`` (with the new run's ``modality``) lets the first layer differ in its input
+    channels only: it is re-laid by :func:`adapt_input_weight` from the checkpoint's modality; every other
+    layer must still match.  ``"strict"``: every layer must match.
 
     Raises:
         CheckpointError: one line naming the first layer whose shape differs, or the first missing /
             unexpected entry.
     """
-    state = read_checkpoint(path)["state_dict"]
+    if init_input not in INIT_INPUT_CHOICES:
+        raise ConfigError(f"init_input={init_input!r}: expected one of {', '.join(INIT_INPUT_CHOICES)}")
+    checkpoint = read_checkpoint(path)
+    state = checkpoint["state_dict"]
     weights = {key[len("net."):]: value for key, value in state.items() if key.startswith("net.")}
     own = net.state_dict()
+    first = next((name for name, value in own.items() if value.ndim == 4), None)  # the input convolution
+    if init_input == "adapt" and first in weights and weights[first].shape[1] != own[first].shape[1]:
+        saved = checkpoint["effgrasp"].get("data", {}).get("modality")
+        if saved not in CHANNEL_NAMES or modality not in CHANNEL_NAMES:
+            raise CheckpointError(f"init_from={path}: init_input=adapt needs both modalities, got checkpoint "
+                                  f"{saved!r} and run {modality!r}")
+        weights[first] = adapt_input_weight(weights[first], saved, modality)
+        log.info("init_from=%s: input layer %s adapted from modality %s to %s", path, first, saved, modality)
     for name, value in own.items():
         if name not in weights:
             raise CheckpointError(f"init_from={path}: layer {name} is missing from the checkpoint "
@@ -111,7 +150,8 @@ def load_net_weights(net: nn.Module, path: str | Path) -> nn.Module:
         if tuple(weights[name].shape) != tuple(value.shape):
             raise CheckpointError(f"init_from={path}: layer {name} has shape {tuple(weights[name].shape)} in the "
                                   f"checkpoint but {tuple(value.shape)} in the model (drop the model / "
-                                  "data.modality overrides to use the checkpoint's)")
+                                  "data.modality overrides to use the checkpoint's, or init_input=adapt for "
+                                  "another modality)")
     extra = sorted(set(weights) - set(own))
     if extra:
         raise CheckpointError(f"init_from={path}: the checkpoint has layer {extra[0]}, which the model lacks "

@@ -96,7 +96,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     log.info("preflight: %d samples decoded before fitting", preflight_samples(datamodule))
     net = instantiate(cfg.model)
     if cfg.get("init_from"):
-        load_net_weights(net, cfg.init_from)
+        load_net_weights(net, cfg.init_from, cfg.get("init_input", "strict"), str(cfg.data.modality))
     module = instantiate(cfg.module, net=net)
     module.run_info = run_info(cfg)
 

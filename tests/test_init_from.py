@@ -16,7 +16,7 @@ from compose import compose_config
 from hydra.utils import instantiate
 
 from effgrasp.errors import CheckpointError
-from effgrasp.finetune import init_config, load_net_weights, read_checkpoint
+from effgrasp.finetune import adapt_input_weight, init_config, load_net_weights, read_checkpoint
 from effgrasp.train import train
 
 TINY = ["data.output_size=48", "data.batch_size=4", "++trainer.limit_val_batches=1", "test=false",
@@ -75,6 +75,37 @@ def test_mismatch_is_one_line_error(synthetic_root: Path, pretrained: Path, tmp_
     assert "layer down1.0.0.weight has shape (8, 1, 3, 3) in the checkpoint but (8, 4, 3, 3)" in errors[0]
     with pytest.raises(CheckpointError, match="not found"):
         read_checkpoint(tmp_path / "missing.ckpt")
+
+
+def test_init_input_adapt_keeps_the_depth_nets_function_on_rgbd(synthetic_root: Path, pretrained: Path,
+                                                                 tmp_path: Path) -> None:
+    """init_input=adapt, d checkpoint -> rgbd run: the depth weights are kept, the colour ones start at zero,
+    so the adapted net's maps on [d, r, g, b] equal the depth net's on [d], whatever the colour holds."""
+    overrides = ["data.modality=rgbd"]
+    cfg = init_config(compose_config("train", [*data(synthetic_root), f"init_from={pretrained}", *overrides],
+                                     tmp_path), overrides)
+    assert cfg.model.in_channels == 4
+    with pytest.raises(CheckpointError, match="or init_input=adapt"):
+        load_net_weights(instantiate(cfg.model), pretrained)
+    adapted = load_net_weights(instantiate(cfg.model), pretrained, "adapt", "rgbd").eval()
+    depth_net = load_net_weights(instantiate(init_config(compose_config(
+        "train", [*data(synthetic_root), f"init_from={pretrained}"], tmp_path), []).model), pretrained).eval()
+    x = torch.randn(2, 4, 48, 48)
+    with torch.no_grad():
+        ours, theirs = adapted(x), depth_net(x[:, :1])
+    assert all(torch.allclose(ours[k], theirs[k], atol=1e-6) for k in theirs)
+    saved = net_weights(pretrained)
+    assert torch.equal(adapted.state_dict()["down1.0.0.weight"][:, :1], saved["down1.0.0.weight"])
+    assert not adapted.state_dict()["down1.0.0.weight"][:, 1:].any()
+
+
+def test_adapt_input_weight_maps_channels_by_name() -> None:
+    weight = torch.arange(2 * 4 * 1 * 1, dtype=torch.float32).reshape(2, 4, 1, 1)  # rgbd: [d, r, g, b]
+    rgb = adapt_input_weight(weight, "rgbd", "rgb")
+    assert torch.equal(rgb, weight[:, 1:])
+    assert torch.equal(adapt_input_weight(weight, "rgbd", "d"), weight[:, :1])
+    back = adapt_input_weight(rgb, "rgb", "rgbd")
+    assert torch.equal(back[:, 1:], weight[:, 1:]) and not back[:, 0].any()
 
 
 def first_step_loss(run_dir: Path) -> float:

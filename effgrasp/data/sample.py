@@ -12,7 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-MODALITY_CHANNELS = {"d": 1, "rgb": 3, "rgbd": 4}  # input channels of each modality (the one table)
+CHANNEL_NAMES = {"d": ("d",), "rgb": ("r", "g", "b"), "rgbd": ("d", "r", "g", "b")}  # input channels, in order
+MODALITY_CHANNELS = {modality: len(names) for modality, names in CHANNEL_NAMES.items()}  # their counts
 SPLIT_KINDS = ("image", "object", "all")  # how a dataset is split into train / val / test (``data.split``)
 
 

@@ -1,0 +1,141 @@
+"""Fine-tuned from pretraining vs trained from scratch on real Cornell images, object-wise folds (issue 11).
+
+    .venv/bin/python -m experiments.finetune_vs_scratch --root ../shared/data/cornell --folds 0 1 2 3 4
+
+For each fold of the object-wise split (``data.split=object``; an object's run of images never crosses parts),
+two ``effgrasp-train`` runs go side by side, one intra-op thread each, with the same data, seed and
+wall-clock budget (``++trainer.max_time``): one with ``init_from=--init`` (the pretrained weights), one
+from random weights.  Each selects its checkpoint on val and tests it once (what ``effgrasp-train`` does);
+the label-free centre crop and the exact rectangle metric are the data config's defaults.
+
+A run whose ``metrics.json`` exists under ``--work/fold<F>/<arm>/`` is reused, so an interrupted sweep
+continues.  Writes ``--work/finetune_vs_scratch.json`` and ``.md``: per fold and arm the epochs run, val and
+test top-1 with their image counts, and the pooled test figure over the folds run (each image of the
+dataset is a test image in exactly one fold, so all five folds test every image once).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+ARMS = ("finetune", "scratch")
+
+
+def run_command(arm: str, fold: int, args: argparse.Namespace, run_dir: Path) -> list[str]:
+    """The ``effgrasp-train`` command line of one arm of one fold."""
+    command = [
+        sys.executable, "-m", "effgrasp.train",
+        f"data={args.data}", f"data.root={args.root}", "data.split=object", f"data.fold={fold}",
+        f"model={args.model}", f"data.modality={args.modality}", f"data.output_size={args.output_size}",
+        f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time=00:00:{args.budget_min:02d}:00",
+        "trainer.enable_progress_bar=false", "~callbacks.progress_bar", f"seed={args.seed}",
+        f"paths.output_dir={run_dir}", *args.extra,
+    ]
+    if arm == "finetune":
+        command.append(f"init_from={args.init}")
+    return command
+
+
+def arm_figures(metrics: dict[str, Any]) -> dict[str, Any]:
+    """Top-1 figures and image counts of one run's ``metrics.json``."""
+    sizes = metrics["n"]
+    val, test = metrics["val"]["acc"], metrics["test"]["acc"]
+    checkpoint = Path(metrics.get("checkpoint") or "")
+    return {
+        "val_acc": val, "val_n": sizes["val"], "val_correct": round(val * sizes["val"]),
+        "test_acc": test, "test_n": sizes["test"], "test_correct": round(test * sizes["test"]),
+        "train_n": sizes["train"], "seconds": metrics["seconds"], "checkpoint": checkpoint.name,
+    }
+
+
+def run_fold(fold: int, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Both arms of one fold, side by side (reusing finished runs); their figures."""
+    jobs = {}
+    for arm in ARMS:
+        run_dir = args.work / f"fold{fold}" / arm
+        if not (run_dir / "metrics.json").exists():
+            run_dir.mkdir(parents=True, exist_ok=True)
+            env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+            log = open(run_dir / "stdout.log", "w")  # noqa: SIM115 - closed after wait below
+            jobs[arm] = (subprocess.Popen(run_command(arm, fold, args, run_dir), env=env, stdout=log,
+                                          stderr=subprocess.STDOUT), log)
+    for arm, (process, log) in jobs.items():
+        process.wait()
+        log.close()
+        if process.returncode:
+            raise RuntimeError(f"fold {fold} {arm}: effgrasp-train failed (rc {process.returncode}); "
+                               f"see {args.work / f'fold{fold}' / arm / 'stdout.log'}")
+    return {arm: arm_figures(json.loads((args.work / f"fold{fold}" / arm / "metrics.json").read_text()))
+            for arm in ARMS}
+
+
+def pooled(results: dict[int, dict[str, dict[str, Any]]], arm: str) -> dict[str, Any]:
+    """Test images right / tested over the folds run, for one arm."""
+    correct = sum(fold[arm]["test_correct"] for fold in results.values())
+    total = sum(fold[arm]["test_n"] for fold in results.values())
+    return {"test_correct": correct, "test_n": total, "test_acc": correct / total if total else float("nan")}
+
+
+def table(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespace) -> str:
+    """The markdown table of the sweep."""
+    lines = [f"`data={args.data}` object-wise folds, `{args.model}` `{args.modality}` at {args.output_size}², "
+             f"{args.budget_min} min per run, {args.threads} thread(s), seed {args.seed}; "
+             f"fine-tuned from `{args.init}`.", "",
+             "| fold | train / val / test images | fine-tuned val | fine-tuned test | scratch val | scratch test |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for fold, arms in sorted(results.items()):
+        f, s = arms["finetune"], arms["scratch"]
+        lines.append(f"| {fold} | {f['train_n']} / {f['val_n']} / {f['test_n']} | "
+                     f"{f['val_acc']:.1%} ({f['val_correct']}/{f['val_n']}) | "
+                     f"{f['test_acc']:.1%} ({f['test_correct']}/{f['test_n']}) | "
+                     f"{s['val_acc']:.1%} ({s['val_correct']}/{s['val_n']}) | "
+                     f"{s['test_acc']:.1%} ({s['test_correct']}/{s['test_n']}) |")
+    f, s = pooled(results, "finetune"), pooled(results, "scratch")
+    lines.append(f"| pooled test | | | **{f['test_acc']:.1%}** ({f['test_correct']}/{f['test_n']}) | | "
+                 f"**{s['test_acc']:.1%}** ({s['test_correct']}/{s['test_n']}) |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--root", type=Path, required=True, help="the dataset's root (data.root)")
+    parser.add_argument("--data", default="cornell", help="data config group (data=...)")
+    parser.add_argument("--init", type=Path, default=Path("weights/effgrasp_lite-d.ckpt"))
+    parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--budget-min", type=int, default=25)
+    parser.add_argument("--model", default="effgrasp_lite")
+    parser.add_argument("--modality", default="d")
+    parser.add_argument("--output-size", type=int, default=224)
+    parser.add_argument("--max-epochs", type=int, default=1000, help="a cap; the budget ends the runs first")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="intra-op threads of each run")
+    parser.add_argument("--extra", nargs="*", default=[], help="more effgrasp-train overrides, both arms")
+    parser.add_argument("--work", type=Path, default=Path("outputs/finetune_vs_scratch"))
+    args = parser.parse_args(argv)
+    args.root, args.init = args.root.resolve(), args.init.resolve()
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    args.work = args.work.resolve()
+    results: dict[int, dict[str, dict[str, Any]]] = {}
+    for fold in args.folds:
+        results[fold] = run_fold(fold, args)
+        text = table(results, args)
+        (args.work / "finetune_vs_scratch.md").write_text(text)
+        payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in ARMS},
+                   "settings": {k: str(v) for k, v in vars(args).items()}}
+        (args.work / "finetune_vs_scratch.json").write_text(json.dumps(payload, indent=2))
+        print(text, flush=True)
+    return payload
+
+
+if __name__ == "__main__":
+    main()
