@@ -23,6 +23,8 @@ from omegaconf import DictConfig, OmegaConf
 from effgrasp.data.sample import MODALITY_CHANNELS, SPLIT_KINDS
 from effgrasp.errors import ConfigError, RunDirError
 
+INIT_INPUT_CHOICES = ("strict", "adapt")  # init_input: must the checkpoint's input layer match, or be adapted
+
 MODALITIES = tuple(MODALITY_CHANNELS)
 SIGMAS = ("pixels", "relative")
 CACHES = (None, "memory", "disk")
@@ -145,12 +147,13 @@ def check_module(module: DictConfig | None) -> None:
 def check_train_config(cfg: DictConfig) -> None:
     """Validate a composed ``train`` / ``eval`` config; raise `ConfigError` on the first bad value.
 
-    Checks ``seed``, ``ckpt_path`` (a string or null) and the ``trainer``, ``data``, ``representation``
+    Checks ``seed``, ``ckpt_path`` (a string or null), ``init_input`` and the ``trainer``, ``data``, ``representation``
     and ``module`` nodes (see the ``check_*`` functions). It reads values only; nothing is instantiated.
     """
     check_required(cfg, ("ckpt_path",))
     _check(cfg, "", "seed", _is_int, "integer")
     _check(cfg, "", "ckpt_path", lambda v: v is None or isinstance(v, str), "a checkpoint path, 'last' or null")
+    _check(cfg, "", "init_input", lambda v: v in INIT_INPUT_CHOICES, f"one of {', '.join(INIT_INPUT_CHOICES)}")
     check_data(cfg.get("data"))
     check_trainer(cfg.get("trainer"))
     check_representation(cfg.get("representation"))

@@ -32,13 +32,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torch import nn
 
+from effgrasp.checks import INIT_INPUT_CHOICES
 from effgrasp.data.sample import CHANNEL_NAMES
 from effgrasp.errors import CheckpointError, ConfigError
 
 log = logging.getLogger("effgrasp.finetune")
 
 FREEZE_CHOICES = ("encoder",)
-INIT_INPUT_CHOICES = ("strict", "adapt")  # init_input: must the checkpoint's input layer match, or be adapted
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -89,16 +89,15 @@ def table(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespac
              f"fine-tuned from `{args.init}`.", "",
              "| fold | train / val / test images | fine-tuned val | fine-tuned test | scratch val | scratch test |",
              "| --- | --- | --- | --- | --- | --- |"]
+    def cell(figures: dict[str, Any], part: str) -> str:
+        return f"{figures[part + '_acc']:.1%} ({figures[part + '_correct']}/{figures[part + '_n']})"
+
     for fold, arms in sorted(results.items()):
         f, s = arms["finetune"], arms["scratch"]
-        lines.append(f"| {fold} | {f['train_n']} / {f['val_n']} / {f['test_n']} | "
-                     f"{f['val_acc']:.1%} ({f['val_correct']}/{f['val_n']}) | "
-                     f"{f['test_acc']:.1%} ({f['test_correct']}/{f['test_n']}) | "
-                     f"{s['val_acc']:.1%} ({s['val_correct']}/{s['val_n']}) | "
-                     f"{s['test_acc']:.1%} ({s['test_correct']}/{s['test_n']}) |")
+        lines.append(f"| {fold} | {f['train_n']} / {f['val_n']} / {f['test_n']} | {cell(f, 'val')} | "
+                     f"{cell(f, 'test')} | {cell(s, 'val')} | {cell(s, 'test')} |")
     f, s = pooled(results, "finetune"), pooled(results, "scratch")
-    lines.append(f"| pooled test | | | **{f['test_acc']:.1%}** ({f['test_correct']}/{f['test_n']}) | | "
-                 f"**{s['test_acc']:.1%}** ({s['test_correct']}/{s['test_n']}) |")
+    lines.append(f"| pooled test | | | **{cell(f, 'test')}** | | **{cell(s, 'test')}** |")
     return "\n".join(lines) + "\n"
 
 
@@ -118,13 +117,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--extra", nargs="*", default=[], help="more effgrasp-train overrides, both arms")
     parser.add_argument("--work", type=Path, default=Path("outputs/finetune_vs_scratch"))
     args = parser.parse_args(argv)
-    args.root, args.init = args.root.resolve(), args.init.resolve()
+    args.root, args.init, args.work = args.root.resolve(), args.init.resolve(), args.work.resolve()
     return args
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
-    args.work = args.work.resolve()
     results: dict[int, dict[str, dict[str, Any]]] = {}
     for fold in args.folds:
         results[fold] = run_fold(fold, args)

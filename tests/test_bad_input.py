@@ -389,6 +389,7 @@ def test_predict_does_not_overwrite_its_outputs(sweep):
     ("data.val_fraction=1.5", "data.val_fraction=1.5 (float): expected number in [0, 1)"),
     ("data.split=random", "data.split='random' (str): expected one of image, object, all"),
     ("seed=1.5", "seed=1.5 (float): expected integer"),
+    ("init_input=adpt", "init_input='adpt' (str): expected one of strict, adapt"),
     ("trainer=ddp trainer.accelerator=cpu", "trainer.sync_batchnorm=true with trainer.accelerator=cpu"),
 ])
 def test_check_train_config_in_process(override, message, tmp_path):
