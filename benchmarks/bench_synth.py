@@ -20,9 +20,11 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from effgrasp.pybullet_scene import Camera, Gripper, connect, load_scene, render, reset_world, scene_depth
-from effgrasp.sim import grasp_trials
-from effgrasp.synth import check_image_grasps, generate_scenes, grasps_from_jacquard_lines
+from effgrasp.synth.generate import generate_scenes
+from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
+from effgrasp.synth.labels import check_image_grasps
+from effgrasp.synth.trials import grasp_trials
+from effgrasp.synth.world import Camera, Gripper, connect, load_scene, render, reset_world, scene_depth
 
 GOAL_SCENES_PER_MIN = 300.0
 GOAL_MS_PER_TRIAL = 30.0

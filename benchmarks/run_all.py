@@ -74,7 +74,7 @@ LIMITS = {
         "a scene costs several render floors: cProfile of `effgrasp.synth.generate_scenes` (below) puts most "
         "of the time in the analytic grasp labelling (`analytic_check`, `_sample_band`: NumPy), then the "
         "TinyRenderer frame and the physics settling. `effgrasp.synth` belongs to the synthetic-data engineer."),
-    "simulated grasp trial": "pybullet stepping of the gripper closing and lifting (`effgrasp.sim`).",
+    "simulated grasp trial": "pybullet stepping of the gripper closing and lifting (`effgrasp.synth.trials`).",
     "detector effgrasp_lite torch end to end": (
         "the network: eager PyTorch fp32 takes ~85 % of the frame (see its `net` row); on this CPU without "
         "bf16 units `runtime=onnxruntime` (its own row) runs the fp32 net 1.03-1.35× faster (hour to hour) and "
@@ -139,7 +139,7 @@ def profile_top_ops(name: str) -> str | None:
         import pstats
         import tempfile
 
-        from effgrasp.synth import generate_scenes
+        from effgrasp.synth.generate import generate_scenes
 
         profiler = cProfile.Profile()
         with tempfile.TemporaryDirectory() as out:

@@ -69,7 +69,7 @@ class ValClock(L.Callback):
 
 def ensure_scenes(data_dir: Path, train: int, test: int, res: int) -> tuple[Path, Path]:
     """Generate (once) ``train`` scenes of the training object families and ``test`` of unseen ones."""
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     roots = (data_dir / "train", data_dir / "test")
     for root, count, objects, seed in ((roots[0], train, "train", 0), (roots[1], test, "test", 1)):

@@ -1,6 +1,6 @@
 # effgrasp-synth: synthetic pybullet scenes in the Jacquard on-disk format.
 #   effgrasp-synth out=DIR scenes=N res=300 seed=S objects=train|test
-#   effgrasp-synth randomize=true ...   (domain randomisation, see effgrasp/randomize.py; also writes
+#   effgrasp-synth randomize=true ...   (domain randomisation, see effgrasp/synth/randomize.py; also writes
 #                                         0_<id>_stereo_depth.tiff, the noisy sensor depth, holes = 0)
 # Writes DIR/<id>/{0_<id>_RGB.png, 0_<id>_perfect_depth.tiff, 0_<id>_mask.png, 0_<id>_grasps.txt, scene.json}.
 defaults:
@@ -35,7 +35,7 @@ progress: true
 # Domain randomisation: off keeps the fixed top-down camera above (the same bytes as before it existed).
 # On, every scene draws camera (scale, FOV, tilt, principal point), table (height, tilt), objects (count,
 # size, clutter), lighting/colours/textures and a depth-sensor model from the ranges below (each [low, high];
-# fields of effgrasp.randomize.Randomization, whose docstring gives the units), and stores every drawn value
+# fields of effgrasp.synth.randomize.Randomization, whose docstring gives the units), and stores every drawn value
 # in scene.json under "randomization". Sizes in pixels are at res=300 and scale with res.
 randomize: false
 randomization:
@@ -64,7 +64,7 @@ randomization:
   white_balance: [0.85, 1.15]
   gamma: [0.8, 1.25]
   rgb_noise: [0.0, 4.0]
-# Parallel-jaw gripper (metres, degrees); see effgrasp.pybullet_scene.Gripper.
+# Parallel-jaw gripper (metres, degrees); see effgrasp.synth.world.Gripper.
 gripper:
   max_opening: 0.085
   finger_thickness: 0.01

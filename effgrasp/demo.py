@@ -32,7 +32,7 @@ log = logging.getLogger("effgrasp.demo")
 
 def ensure_scenes(out: Path, scenes: int, res: int, seed: int, objects: str) -> Path:
     """Generate ``scenes`` scenes into ``out`` unless a previous run left the same set there."""
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     settings = {"scenes": scenes, "res": res, "seed": seed, "objects": objects}
     manifest = out / "manifest.json"

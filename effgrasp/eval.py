@@ -65,9 +65,9 @@ def simulated_trials(dataset, output_size: int, predictions: list[dict]) -> floa
     """SGT success rate of the top-1 grasps of ``part`` (fraction in [0, 1]).
 
     ``dataset`` is the reader the predictions' indices refer to. Each prediction is mapped from output pixels to the scene's own pixels (scale = scene image
-    width / output size) and tried in simulation with `effgrasp.sim.grasp_trial`.
+    width / output size) and tried in simulation with `effgrasp.synth.trials.grasp_trial`.
     """
-    from effgrasp.sim import grasp_trial
+    from effgrasp.synth.trials import grasp_trial
 
     size = output_size
     outcomes = []

@@ -38,7 +38,7 @@ def ensure_scenes(out: Path, settings: dict[str, Any]) -> float:
     """Generate randomised scenes into ``out`` unless its ``manifest.json`` records the same ``settings``
     (``scenes, res, seed, objects``); returns the seconds spent (0 when reused)."""
     from effgrasp.config import write_json
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     manifest = out / "manifest.json"
     wanted = {**settings, "randomize": True}
@@ -100,7 +100,7 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
   split image-wise into train / val ({n.get('train')} / {n.get('val')}); {args.test_scenes} scenes of the unseen test
   families (ids divisible by 5) as the test part ({n.get('test')}); {args.res}² renders resized to
   {args.output_size}², seed {args.seed}; generation took {generation_s / 60:.1f} min (0 = reused).
-- Randomised per scene (`effgrasp/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
+- Randomised per scene (`effgrasp/synth/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
   300² (gripper openings ≈ 5-145 px), FOV 40-70°, camera tilt ≤ 5°, principal point ±6 px, table height and tilt
   ≤ 2°, 1-2 objects of 3-15 cm plus flat clutter, table colour / texture, lighting, white balance, gamma, noise.
 - Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: noise growing with distance,

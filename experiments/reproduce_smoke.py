@@ -36,7 +36,7 @@ def ensure_scenes(data_dir: Path, counts: dict[str, int] | None = None, res: int
     """Render synthetic scenes under ``data_dir/synthetic/{train,test}`` (train objects, seed 0; unseen test
     objects, seed 1) unless that many are there; ``counts``: ``{"train": n, "test": m}`` (default: the
     smoke's), ``res``: image side in pixels."""
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     counts = counts or {"train": TRAIN_SCENES, "test": TEST_SCENES}
     for part, seed in (("train", 0), ("test", 1)):

@@ -39,7 +39,7 @@ DEFAULT_VIEW = 0.4
 
 def ensure_scenes(out: Path, scenes: int, res: int, seed: int, objects: str, height: float) -> Path:
     """``scenes`` synthetic scenes under ``out`` (generated unless that many are there already)."""
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     if len(list(out.glob("*/scene.json"))) < scenes:
         generate_scenes(out, scenes, res=res, seed=seed, objects=objects, camera_height=height,

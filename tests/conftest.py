@@ -36,7 +36,7 @@ def synthetic_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     family (seed 1), ``SYNTH_RES`` px square, one image per scene. About 2 s on one CPU core; generated once
     per session. Tests that damage files copy scenes out of it first: it is shared.
     """
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     root = tmp_path_factory.mktemp("synthetic")
     for (objects, scenes), seed in zip(SYNTH_SCENES.items(), (0, 1), strict=True):

@@ -50,7 +50,7 @@ def tiny_checkpoint(tmp: Path, scenes: Path) -> Path:
 
 def bar_scenes(out: Path, count: int = 6, res: int = 128) -> list[Path]:
     """Synthetic scenes of one bar each (known box geometry and pose), default camera."""
-    from effgrasp.synth import generate_scenes
+    from effgrasp.synth.generate import generate_scenes
 
     return generate_scenes(out, count, res=res, seed=3, shape="bar", progress=False)
 

@@ -1,4 +1,4 @@
-"""Domain randomisation of the synthetic scenes (`effgrasp.randomize`, ``generate_scenes(randomize=True)``):
+"""Domain randomisation of the synthetic scenes (`effgrasp.synth.randomize`, ``generate_scenes(randomize=True)``):
 deterministic by seed, every knob changes what it should, labels stay on the objects under camera and table
 tilt, and the Jacquard reader reads the sensor depth with its inpainting.  Scenes are generated here."""
 
@@ -17,9 +17,11 @@ import pytest
 import tifffile
 import yaml
 
-from effgrasp.pybullet_scene import Camera, Gripper, Table, add_object, connect, render, reset_world
-from effgrasp.randomize import Randomization, draw, sensor_depth
-from effgrasp.synth import generate_scenes, read_grasps
+from effgrasp.synth.generate import generate_scenes
+from effgrasp.synth.grasp_files import read_grasps
+from effgrasp.synth.randomize import Randomization, draw
+from effgrasp.synth.sensors import sensor_depth
+from effgrasp.synth.world import Camera, Gripper, Table, add_object, connect, render, reset_world
 
 REPO = Path(__file__).resolve().parents[1]
 RES = 160
@@ -216,7 +218,7 @@ def test_unknown_randomization_key_is_a_config_error() -> None:
     from compose import compose_config
 
     from effgrasp.errors import ConfigError
-    from effgrasp.synth import synth
+    from effgrasp.synth.cli import synth
 
     with pytest.raises(ConfigError, match="unknown randomization keys"):
         synth(compose_config("synth", ["+randomization.foo=1", "scenes=1", "out=unused"]))

@@ -1,4 +1,4 @@
-"""Simulated grasp trials (effgrasp.sim) discriminate good grasps from bad ones on known geometry."""
+"""Simulated grasp trials (effgrasp.synth.trials) discriminate good grasps from bad ones on known geometry."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 import pybullet
 import pytest
 
-from effgrasp.pybullet_scene import Camera, Gripper, connect, load_scene
-from effgrasp.sim import grasp_trial, grasp_trials
-from effgrasp.synth import generate_scenes, grasps_from_jacquard_lines, write_scene
+from effgrasp.synth.generate import generate_scenes, write_scene
+from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
+from effgrasp.synth.trials import grasp_trial, grasp_trials
+from effgrasp.synth.world import Camera, Gripper, connect, load_scene
 
 HALF = (0.075, 0.015, 0.02)  # a 15 cm × 3 cm × 4 cm box: too long to span, easy to grasp across
 

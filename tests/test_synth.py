@@ -13,14 +13,10 @@ import pybullet
 import pytest
 import tifffile
 
-from effgrasp.pybullet_scene import Camera, Gripper, connect
-from effgrasp.synth import (
-    generate_scenes,
-    grasps_from_jacquard_lines,
-    jacquard_lines,
-    object_family,
-    write_scene,
-)
+from effgrasp.synth.generate import generate_scenes, write_scene
+from effgrasp.synth.grasp_files import grasps_from_jacquard_lines, jacquard_lines
+from effgrasp.synth.objects import object_family
+from effgrasp.synth.world import Camera, Gripper, connect
 
 FILES = ("RGB.png", "perfect_depth.tiff", "mask.png", "grasps.txt")
 
@@ -190,7 +186,7 @@ def test_camera_convention_image_up_is_world_y(tmp_path: Path) -> None:
 def test_cli_writes_in_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from effgrasp.synth import main
+    from effgrasp.synth.cli import main
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["effgrasp-synth", "out=gen", "scenes=1", "seed=2", "objects=test",
@@ -204,7 +200,7 @@ def test_egl_renderer_matches_tiny_renderer(tmp_path: Path) -> None:
     """``renderer="egl"`` renders the same scene as TinyRenderer (or falls back to it with a warning)."""
     import warnings
 
-    from effgrasp.pybullet_scene import build_scene, load_scene, render
+    from effgrasp.synth.world import build_scene, load_scene, render
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -237,7 +233,7 @@ def test_default_out_is_where_data_synthetic_reads() -> None:
 
 
 def test_read_grasps_uses_the_jacquard_reader(tmp_path: Path) -> None:
-    from effgrasp.synth import read_grasps
+    from effgrasp.synth.grasp_files import read_grasps
 
     grasps = np.array([[10.5, 20.25, 0.3, 40.0, 15.0], [100.0, 5.0, -1.2, 33.0, 7.5]])
     path = tmp_path / "0_x_grasps.txt"

@@ -1,4 +1,4 @@
-"""Shared pybullet helpers of the synthetic dataset (:mod:`effgrasp.synth`) and the grasp trials (:mod:`effgrasp.sim`).
+"""Shared pybullet helpers of the synthetic dataset (:mod:`effgrasp.synth`) and the grasp trials (:mod:`effgrasp.synth.trials`).
 
 World frame: metres, z up, the ground plane at z = 0.  The camera looks straight down from ``eye`` =
 (x, y, height) at (x, y, 0) with its image *up* along world +y, so image column u grows with world +x and

@@ -5,7 +5,7 @@
 saved perfect depth, and runs a two-finger parallel-jaw gripper made of boxes:
 
 1. the grasp centre pixel (u, v) and its depth d give the world point under the centre
-   (:func:`effgrasp.pybullet_scene.pixel_to_world`); the opening in metres is ``length · d / fx`` (clamped to
+   (:func:`effgrasp.synth.world.pixel_to_world`); the opening in metres is ``length · d / fx`` (clamped to
    the gripper's ``max_opening``), the jaw ``jaw · d / fx`` (``0.02`` m when the grasp has no jaw), the yaw
    the effgrasp angle (image up = world +y);
 2. the open gripper starts with its fingertips 1 cm above the highest point in the scene and descends
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import pybullet
 
-from effgrasp.pybullet_scene import (
+from effgrasp.synth.world import (
     Camera,
     Gripper,
     Table,
@@ -191,7 +191,7 @@ def grasp_trial(scene: str | Path | dict[str, Any], grasp: Sequence[float]) -> b
     """Simulate one grasp on a saved scene.
 
     Args:
-        scene: a scene directory, its ``scene.json``, or the loaded dict (:func:`effgrasp.pybullet_scene.load_scene`;
+        scene: a scene directory, its ``scene.json``, or the loaded dict (:func:`effgrasp.synth.world.load_scene`;
             a dict may carry its depth image under ``"depth"``).
         grasp: ``(cx, cy, angle, length)`` or ``(cx, cy, angle, length, jaw)``: image pixels of that scene,
             angle in radians in the effgrasp convention.

@@ -1,0 +1,43 @@
+"""Synthetic grasping scenes rendered with pybullet, written in the Jacquard on-disk format.
+
+``effgrasp-synth out=DIR scenes=N res=300 seed=S objects=train|test`` (Hydra, ``conf/synth.yaml``) calls
+:func:`generate_scenes`, which writes one folder per scene::
+
+    DIR/<id>/0_<id>_RGB.png             (res, res, 3) uint8
+    DIR/<id>/0_<id>_perfect_depth.tiff  (res, res) float32 metres, z-distance from the camera, zlib-compressed
+    DIR/<id>/0_<id>_mask.png            (res, res) uint8, 255 on the objects, 0 elsewhere
+    DIR/<id>/0_<id>_grasps.txt          one positive grasp a line, ``x;y;theta;w;h`` (Jacquard's format)
+    DIR/<id>/0_<id>_stereo_depth.tiff   (randomize only) (res, res) float32 metres, the simulated sensor's
+                                        depth: noise, quantisation, holes (0) at discontinuities and at random
+    DIR/<id>/scene.json                 objects (URDF path relative to ``pybullet_data.getDataPath()`` or box
+                                        size, scale, settled pose), camera, gripper and physics: enough to replay
+                                        (randomize: also ``table`` and every drawn value under ``randomization``)
+
+Scene ids are ``f"{prefix}{seed:04d}_{index:05d}"`` with prefix ``train``/``test`` (or the primitive's name).
+
+Scenes: ``objects_per_scene`` objects from ``pybullet_data/random_urdfs`` (or box primitives) are dropped on
+a plane and simulated until at rest; a top-down camera (:class:`effgrasp.synth.world.Camera`: image up =
+world +y) renders RGB, depth (from the z-buffer) and the segmentation mask.  Object families: object id
+``k`` (``random_urdfs/kkk``) belongs to ``test`` when ``k % 5 == 0`` and to ``train`` otherwise; an object
+that fails to load, falls out of view or yields no grasp is skipped (the scene is redrawn).
+
+Domain randomisation (``randomize=True``, :mod:`effgrasp.synth.randomize`): each attempt draws the camera (scale,
+FOV, tilt ≤ 5°, principal point), the table (height, tilt ≤ 2°), 1-2 objects (up to 3 distractor plates) kept apart plus flat distractor
+plates, table colour / texture, lighting and the camera's colour response, and writes the sensor depth beside
+the perfect one.  Labels stay exact under tilt: the height map is built in the table's frame from 3-D
+back-projected pixels and the grasps are projected back through the camera (:func:`label_grid`,
+:func:`ortho_to_image`).  Off, the output is byte-identical to the fixed top-down generator.
+
+Labels (:func:`label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
+are checked analytically on the orthographic height map (:func:`orthographic_height_map`) for a parallel-jaw
+gripper (:class:`effgrasp.synth.world.Gripper`): the fingertips descend to ``finger_depth`` below the
+surface at the grasp centre (not below ``min_height``), both finger footprints must be free down there, the
+palm must clear the object, and the two contacts must be antipodal within the friction cone
+(:func:`analytic_check`).  Each accepted grasp is written once per accepted jaw width.
+
+Theta convention of ``grasps.txt`` (pinned on the real Jacquard files in ``../shared/data/jacquard``): theta
+is in degrees measured from the image x-axis toward image *down* (clockwise as seen), i.e.
+``theta_deg = -degrees(angle)`` for an effgrasp angle; ``w`` is the opening and ``h`` the jaw.  On the real
+files this reading puts both finger positions (0.6 w from the centre) off the object mask for 90 % of the
+grasps, against 73 % for the opposite sign (and 30-39 % when ``h`` is taken as the opening).
+"""

@@ -1,0 +1,247 @@
+"""Scene generation: one scene rendered, labelled and written (:func:`write_scene`), a folder of scenes
+(:func:`generate_scenes`), and the camera and object records of a randomised scene
+(:func:`randomized_camera`, :func:`randomized_records`)."""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pybullet
+import tifffile
+
+from effgrasp.synth.grasp_files import jacquard_lines
+from effgrasp.synth.labels import label_grasps, orthographic_height_map
+from effgrasp.synth.objects import native_extent, object_family, sample_object_records, settle
+from effgrasp.synth.randomize import Randomization, draw, table_textures
+from effgrasp.synth.world import (
+    TIMESTEP_S,
+    Camera,
+    Gripper,
+    Table,
+    add_object,
+    connect,
+    render,
+    reset_world,
+)
+
+
+def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[str, Any]], camera: Camera,
+                gripper: Gripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
+                n_angles: int = 12, max_grasps: int = 300, validate: bool = False,
+                min_grasps: int = 1, table: Table | None = None, randomized: dict[str, Any] | None = None,
+                textures: Sequence[str] = ()) -> Path | None:
+    """Drop the objects, settle, render, label and write one scene; ``None`` (nothing written) when an object
+    fails to load, an object leaves the view or touches the image border, or fewer than ``min_grasps``
+    grasps are found.  With ``validate`` only grasps that also succeed in :func:`effgrasp.synth.trials.grasp_trials`
+    are written.  Returns the scene directory.
+
+    ``randomized`` (the values of :func:`effgrasp.synth.randomize.draw`) turns on the randomised look: table colour
+    or one of ``textures``, lighting, camera white balance / gamma / noise, and the sensor depth written as
+    ``0_<id>_stereo_depth.tiff`` (holes = 0) beside the perfect depth; records with ``"distractor": true``
+    are clutter (not in the mask, not required to be visible or inside the image).  ``table`` is the
+    support plane (default: the ground plane)."""
+    plane = reset_world(client, table)
+    if randomized is not None:
+        look = randomized["rgb"]
+        texture = -1
+        if look["table_texture"] >= 0 and textures:
+            texture = pybullet.loadTexture(textures[look["table_texture"] % len(textures)], physicsClientId=client)
+        pybullet.changeVisualShape(plane, -1, rgbaColor=look["table_rgba"], textureUniqueId=texture,
+                                   physicsClientId=client)
+    bodies = []
+    for record in records:
+        body = add_object(client, record)
+        if body < 0:
+            return None
+        bodies.append(body)
+    if randomized is None:
+        steps = settle(client, bodies)
+    else:  # several objects on a tilted table: a looser tolerance, fewer steps and solver iterations
+        pybullet.setPhysicsEngineParameter(numSolverIterations=10, physicsClientId=client)
+        steps = settle(client, bodies, 360, 24, 5e-3)
+    settled = []
+    for record, body in zip(records, bodies, strict=True):
+        position, orientation = pybullet.getBasePositionAndOrientation(body, physicsClientId=client)
+        settled.append({**record, "position": [float(v) for v in position],
+                        "orientation": [float(v) for v in orientation]})
+    rgb, depth, segmentation = render(client, camera, renderer, None if randomized is None else randomized["rgb"]["light"])
+    targets = [body for record, body in zip(records, bodies, strict=True) if not record.get("distractor")]
+    objects = np.isin(segmentation, targets) if randomized is not None else (segmentation >= 0) & (segmentation != plane)
+    for body in targets:
+        if not (segmentation == body).any():
+            return None
+    if objects[0].any() or objects[-1].any() or objects[:, 0].any() or objects[:, -1].any():
+        return None
+    height_map = orthographic_height_map(depth, camera, table)
+    grasps = label_grasps(height_map, camera, gripper, rng, n_centres, n_angles, max_grasps, table)
+    scene = {"id": scene_id, "camera": camera.to_dict(), "gripper": gripper.to_dict(), "objects": settled,
+             "physics": {"timestep": TIMESTEP_S, "gravity": [0.0, 0.0, -9.81], "settle_steps": steps},
+             "pybullet_data": "relative to pybullet_data.getDataPath()"}
+    if randomized is not None:
+        scene.update(table=(table or Table()).to_dict(), randomization=randomized)
+    if validate and len(grasps):
+        from effgrasp.synth.trials import grasp_trials
+
+        scene_with_depth = {**scene, "depth": depth}
+        grasps = grasps[np.asarray(grasp_trials(scene_with_depth, grasps), dtype=bool)]
+    if len(grasps) < min_grasps:
+        return None
+    directory = Path(out) / scene_id
+    directory.mkdir(parents=True, exist_ok=True)
+    prefix = directory / f"0_{scene_id}_"
+    if randomized is not None:
+        from effgrasp.synth.sensors import camera_rgb
+
+        rgb = camera_rgb(rgb, randomized["rgb"], rng)
+    cv2.imwrite(f"{prefix}RGB.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(f"{prefix}mask.png", objects.astype(np.uint8) * 255)
+    # (randomised scenes: the fastest zlib level; the fixed generator keeps the default, and its bytes)
+    level = {} if randomized is None else {"compressionargs": {"level": 1}}
+    tifffile.imwrite(f"{prefix}perfect_depth.tiff", depth.astype(np.float32), compression="zlib",
+                     metadata=None, software=None, **level)
+    if randomized is not None:
+        from effgrasp.synth.sensors import sensor_depth
+
+        tifffile.imwrite(f"{prefix}stereo_depth.tiff", sensor_depth(depth, randomized["sensor"], rng),
+                         compression="zlib", compressionargs={"level": 1}, metadata=None, software=None)
+    Path(f"{prefix}grasps.txt").write_text(jacquard_lines(grasps))
+    scene["n_grasps"] = int(len(grasps))
+    (directory / "scene.json").write_text(json.dumps(scene, indent=1, sort_keys=True))
+    return directory
+
+
+def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0, objects: str = "train",
+                    objects_per_scene: int = 1, shape: str = "urdf", renderer: str = "tiny",
+                    validate: bool = False, n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
+                    max_attempts: int = 20, camera_height: float = 0.6, view_width: float = 0.4,
+                    gripper: Gripper | None = None, progress: bool = True, randomize: bool = False,
+                    randomization: Randomization | None = None) -> list[Path]:
+    """Generate ``scenes`` scenes under ``out`` (see the module doc); deterministic in ``seed``.
+
+    Scene ``i`` draws from ``numpy.random.default_rng([seed, i])`` in a freshly reset world, so it does not
+    depend on the other scenes; up to ``max_attempts`` draws are tried before giving up on it.
+
+    Args:
+        res: image size in pixels (square); the camera sees ``view_width`` metres of the plane from
+            ``camera_height`` metres (0.4 m from 0.6 m: 750 px/m at res = 300).
+        objects: ``train`` or ``test`` family of ``random_urdfs`` (ignored for primitive ``shape``s).
+        shape: ``urdf`` (random_urdfs), ``bar`` (thin boxes lying flat) or ``box``.
+        renderer: ``tiny`` (TinyRenderer) or ``egl`` (falls back to tiny with a warning).
+        randomize: draw camera, table, objects, clutter, lighting, colours and the depth sensor of every
+            attempt from ``randomization`` (:mod:`effgrasp.synth.randomize`; default ranges when None) instead of
+            the fixed top-down camera (``camera_height`` / ``view_width`` / ``objects_per_scene`` are then
+            unused); writes ``stereo_depth.tiff`` too.  Off, the output is the same bytes as before the
+            randomisation existed.
+    Returns:
+        The scene directories, in order.
+    Raises:
+        RuntimeError: a scene found no valid draw in ``max_attempts``.
+    """
+    from tqdm import tqdm
+
+    family = object_family(objects)
+    fov = 2.0 * math.degrees(math.atan(view_width / 2.0 / camera_height))
+    camera = Camera(width=res, height=res, fov_deg=fov, eye=(0.0, 0.0, camera_height))
+    gripper = gripper or Gripper()
+    prefix = objects if shape == "urdf" else shape
+    client, used = connect(renderer)
+    directories = []
+    textures_dir = tempfile.TemporaryDirectory() if randomize else None
+    textures = table_textures(textures_dir.name, seed=seed) if textures_dir is not None else []
+    ranges = randomization or Randomization()
+    try:
+        for index in tqdm(range(scenes), disable=not progress, desc="scenes", unit="scene"):
+            rng = np.random.default_rng([seed, index])
+            scene_id = f"{prefix}{seed:04d}_{index:05d}"
+            for _ in range(max_attempts):
+                if randomize:
+                    values = draw(rng, ranges, res)
+                    camera, table = randomized_camera(values, res), Table(**values["table"])
+                    records = randomized_records(rng, values, family, shape, table)
+                    directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
+                                            n_angles, max_grasps, validate, table=table, randomized=values,
+                                            textures=textures)
+                else:
+                    records = sample_object_records(rng, family, objects_per_scene, shape)
+                    directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
+                                            n_angles, max_grasps, validate)
+                if directory is not None:
+                    directories.append(directory)
+                    break
+            else:
+                raise RuntimeError(f"scene {scene_id}: no valid draw in {max_attempts} attempts")
+    finally:
+        pybullet.disconnect(client)
+        if textures_dir is not None:
+            textures_dir.cleanup()
+    return directories
+
+
+def randomized_camera(values: dict[str, Any], res: int) -> Camera:
+    """The camera of :func:`effgrasp.synth.randomize.draw`'s values: it looks at ``look_at`` on the table from
+    ``distance`` metres, its axis ``tilt_deg`` off world vertical toward ``azimuth_deg``; near/far planes
+    sized to the distance (near 1 cm, so that close-ups do not clip tall objects)."""
+    cam = values["camera"]
+    table = Table(**values["table"])
+    x, y = cam["look_at"]
+    look = np.array([x, y, table.height_at(x, y)])
+    tilt, azimuth = math.radians(cam["tilt_deg"]), math.radians(cam["azimuth_deg"])
+    direction = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])
+    eye = look + cam["distance"] * direction
+    return Camera(width=res, height=res, fov_deg=cam["fov_deg"], eye=tuple(float(v) for v in eye), near=0.01,
+                  far=float(cam["distance"]) + 1.0, look_at=tuple(float(v) for v in look),
+                  principal_offset=tuple(float(v) for v in cam["principal_offset"]))
+
+
+def _record_extent(record: dict[str, Any]) -> float:
+    """Largest side (metres) of an object record."""
+    if record["kind"] == "box":
+        return 2.0 * max(record["half_extents"])
+    return record["scale"] * native_extent(record["object_id"])
+
+
+def randomized_records(rng: np.random.Generator, values: dict[str, Any], family: Sequence[int], shape: str,
+                       table: Table) -> list[dict[str, Any]]:
+    """Object records (:func:`sample_object_records` with the drawn count, extent range and spread, dropped
+    onto the table) followed by the flat distractor plates (``"distractor": true``: static bodies lying on
+    the table, so that they cost no settling)."""
+    drawn = values["objects"]
+    records = sample_object_records(rng, family, drawn["count"], shape, tuple(drawn["extent_range"]),
+                                    drawn["spread"])
+    x0, y0 = values["camera"]["look_at"]
+    # apart, so that the objects fall side by side instead of onto each other (object-object contacts
+    # make a physics step 4x dearer); an object that finds no free place in 20 draws is left out
+    half_view = values["camera"]["distance"] * math.tan(math.radians(values["camera"]["fov_deg"]) / 2.0)
+    placed: list[dict[str, Any]] = []
+    for index, record in enumerate(records):
+        size = _record_extent(record)
+        if not math.isfinite(size):  # random_urdfs 168's mesh has NaN vertices: never place it
+            continue
+        reach = max(0.42 * half_view - size / 2.0, 0.0)
+        for _ in range(20):
+            x, y = (float(v) for v in rng.uniform(-reach, reach, size=2))
+            if all(math.dist((x + x0, y + y0), other["position"][:2]) >= 0.55 * (size + _record_extent(other))
+                   for other in placed):
+                break
+        else:
+            continue
+        lift = record["position"][2] - 0.06 * index  # sample_object_records stacked them 6 cm apart
+        record["position"] = [x + x0, y + y0, lift + table.height_at(x + x0, y + y0)]
+        placed.append(record)
+    records = placed
+    for plate in values["distractors"]:
+        x, y = plate["xy"][0] + x0, plate["xy"][1] + y0
+        _, orientation = pybullet.multiplyTransforms([0, 0, 0], table.quaternion, [0, 0, 0],
+                                                     pybullet.getQuaternionFromEuler([0.0, 0.0, plate["yaw"]]))
+        normal = table.rotation[:, 2] * plate["half_extents"][2]
+        records.append(dict(kind="box", object_id=-1, half_extents=plate["half_extents"], mass=0.0,
+                            position=[x + normal[0], y + normal[1], table.height_at(x, y) + normal[2]],
+                            orientation=list(orientation), rgba=plate["rgba"], distractor=True))
+    return records

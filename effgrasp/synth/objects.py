@@ -1,0 +1,110 @@
+"""The objects of the synthetic scenes: the ``pybullet_data/random_urdfs`` families (object id ``k`` is a
+``test`` object when ``k % 5 == 0``, else ``train``), their native sizes, random object records and the
+physics settling of a dropped scene."""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pybullet
+import pybullet_data
+
+OBJECT_COUNT = 1000
+FAMILIES = ("train", "test")
+SHAPES = ("urdf", "bar", "box")
+
+
+# ----------------------------------------------------------------------------------------------- objects
+
+
+def object_family(objects: str) -> list[int]:
+    """The ``random_urdfs`` ids of a family: ``test`` = ids with ``id % 5 == 0``, ``train`` = the others."""
+    if objects not in FAMILIES:
+        raise ValueError(f"objects must be one of {FAMILIES}, got {objects!r}")
+    return [k for k in range(OBJECT_COUNT) if (k % 5 == 0) == (objects == "test")]
+
+
+def urdf_path(object_id: int) -> str:
+    """The URDF of ``random_urdfs`` object ``object_id``, relative to ``pybullet_data.getDataPath()``."""
+    return f"random_urdfs/{object_id:03d}/{object_id:03d}.urdf"
+
+
+@functools.cache
+def native_extent(object_id: int) -> float:
+    """Largest axis-aligned extent (metres) of a ``random_urdfs`` mesh at ``globalScaling = 1``."""
+    directory = Path(pybullet_data.getDataPath()) / "random_urdfs" / f"{object_id:03d}"
+    urdf = (directory / f"{object_id:03d}.urdf").read_text()
+    scale = 1.0
+    marker = 'scale="'
+    if marker in urdf:
+        scale = float(urdf.split(marker, 1)[1].split()[0])
+    vertices = [line.split()[1:4] for line in (directory / f"{object_id:03d}.obj").read_text().splitlines()
+                if line.startswith("v ")]
+    points = np.asarray(vertices, dtype=np.float64) * scale
+    return float((points.max(axis=0) - points.min(axis=0)).max())
+
+
+def random_quaternion(rng: np.random.Generator) -> list[float]:
+    """A uniformly random rotation as a quaternion (x, y, z, w)."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return [float(v) for v in q]
+
+
+def sample_object_records(rng: np.random.Generator, family: Sequence[int], objects_per_scene: int = 1,
+                          shape: str = "urdf", extent_range: tuple[float, float] = (0.04, 0.10),
+                          spread: float = 0.03) -> list[dict[str, Any]]:
+    """Random object records (before settling) for one scene; see :func:`effgrasp.synth.world.add_object`.
+
+    ``urdf`` objects are scaled so that their largest extent is uniform in ``extent_range`` (metres); ``bar``
+    is a thin box (8-12 cm × 1.2-2 cm × 1.5-2.5 cm) lying flat with a random yaw; ``box`` a box of 2-6 cm
+    sides.  Positions are uniform in a square of half side ``spread`` (+ 2 cm per extra object).
+    """
+    half_side = spread + 0.02 * (objects_per_scene - 1)
+    records = []
+    for index in range(objects_per_scene):
+        x, y = (float(v) for v in rng.uniform(-half_side, half_side, size=2))
+        rgba = [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]
+        drop = 0.02 + 0.06 * index
+        if shape == "urdf":
+            object_id = int(rng.choice(family))
+            extent = float(rng.uniform(*extent_range))
+            records.append(dict(kind="urdf", object_id=object_id, urdf=urdf_path(object_id),
+                                scale=extent / native_extent(object_id), position=[x, y, drop + extent / 2],
+                                orientation=random_quaternion(rng), rgba=rgba))
+            continue
+        if shape == "bar":
+            half = [rng.uniform(0.04, 0.06), rng.uniform(0.006, 0.01), rng.uniform(0.0075, 0.0125)]
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            orientation = list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw]))
+        elif shape == "box":
+            half = [rng.uniform(0.01, 0.03) for _ in range(3)]
+            orientation = random_quaternion(rng)
+        else:
+            raise ValueError(f"shape must be one of {SHAPES}, got {shape!r}")
+        half = [float(v) for v in half]
+        records.append(dict(kind="box", object_id=-1, half_extents=half, mass=0.1,
+                            position=[x, y, drop + max(half)], orientation=orientation, rgba=rgba))
+    return records
+
+
+def settle(client: int, bodies: Sequence[int], max_steps: int = 720, min_steps: int = 24,
+           speed_tol: float = 2e-3) -> int:
+    """Step until every body's linear (m/s) and angular (rad/s) speed stays below ``speed_tol`` for 10
+    consecutive steps (after ``min_steps``), at most ``max_steps``; returns the number of steps taken."""
+    calm = 0
+    for step in range(1, max_steps + 1):
+        pybullet.stepSimulation(physicsClientId=client)
+        fastest = 0.0
+        for body in bodies:
+            linear, angular = pybullet.getBaseVelocity(body, physicsClientId=client)
+            fastest = max(fastest, *(abs(v) for v in linear), *(abs(v) for v in angular))
+        calm = calm + 1 if fastest < speed_tol else 0
+        if step >= min_steps and calm >= 10:
+            return step
+    return max_steps
