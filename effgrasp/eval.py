@@ -40,7 +40,7 @@ log = logging.getLogger("effgrasp.eval")
 EVAL_PARTS = ("test", "val", "all")  # which part of the data `evaluate` scores (``split=``)
 # Data settings that define which samples fall in which part, or what the net sees.
 SPLIT_KEYS = ("split", "n_folds", "fold", "val_fraction", "seed")
-INPUT_KEYS = ("modality", "output_size")
+INPUT_KEYS = ("modality", "output_size", "depth_norm")
 
 
 def data_config_for(cfg_data: DictConfig, saved: dict[str, Any], split: str) -> DictConfig:

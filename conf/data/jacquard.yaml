@@ -16,6 +16,7 @@ seed: ${seed}
 batch_size: 8
 num_workers: 0
 photometric: true  # with augment: rgb brightness/contrast/hue, depth noise and holes
+depth_norm: mean  # depth channel: mean = clip(d - mean(d), ±1) (GG-CNN, the paper); table = relative to the fitted table (view-robust)
 augment: false
 cache: memory
 cache_dir: null

@@ -13,6 +13,7 @@ from torch.utils.data import Dataset
 
 from effgrasp.data import DatasetError
 from effgrasp.data.cache import ArrayCache
+from effgrasp.data.depth_norm import check_depth_norm
 from effgrasp.data.sample import MODALITY_CHANNELS, RawSample, network_input
 from effgrasp.data.transforms import SampleTransform
 
@@ -52,6 +53,7 @@ class GraspDataset(Dataset):
         cache_dir: folder of the disk cache.
         seed: seed of the augmentation (item ``i`` at epoch ``e`` draws from ``SeedSequence([seed, e, i])``).
         photometric: with ``augment``, also rgb colour jitter and depth noise / holes (never without it).
+        depth_norm: the depth channel's normalisation, ``"mean"`` or ``"table"`` (:mod:`effgrasp.data.depth_norm`).
 
     Indexing: ``ds[i]`` (uses ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` returns the training item
     ``{"image": (C, S, S), "q", "cos", "sin", "width": (1, S, S) float32, "polygons": (N, 4, 2) float32
@@ -74,6 +76,7 @@ class GraspDataset(Dataset):
         crop: str = "center",
         crop_size: int | None = None,
         photometric: bool = True,
+        depth_norm: str = "mean",
     ) -> None:
         if modality not in MODALITY_CHANNELS:
             raise ValueError(f"modality must be one of {sorted(MODALITY_CHANNELS)}, got {modality!r}")
@@ -82,6 +85,7 @@ class GraspDataset(Dataset):
             raise DatasetError(f"{self.root}: dataset root does not exist (expected {self.layout})")
         self.output_size = int(output_size)
         self.modality = modality
+        self.depth_norm = check_depth_norm(depth_norm)
         if representation is None:
             from effgrasp.representation import GaussianEncoder
 
@@ -192,7 +196,7 @@ class GraspDataset(Dataset):
             warped = self.transform(raw.rgb, raw.depth, raw.mask, raw.polygons, index, int(epoch))
         polygons = torch.from_numpy(warped.polygons)
         maps = self.representation(polygons, (self.output_size, self.output_size))
-        item = {"image": torch.from_numpy(network_input(warped.rgb, warped.depth, self.modality))}
+        item = {"image": torch.from_numpy(network_input(warped.rgb, warped.depth, self.modality, self.depth_norm))}
         for name in ("q", "cos", "sin", "width"):
             item[name] = torch.as_tensor(maps[name], dtype=torch.float32).reshape(
                 1, self.output_size, self.output_size

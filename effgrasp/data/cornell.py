@@ -141,11 +141,12 @@ class CornellDataset(GraspDataset):
         crop_size: int = 480,
         run_threshold: float = RUN_THRESHOLD,
         photometric: bool = True,
+        depth_norm: str = "mean",
     ) -> None:
         self.run_threshold = run_threshold
         self.object_source = ""
         super().__init__(
-            root, output_size, modality, representation, augment, cache, cache_dir, seed, crop, crop_size, photometric
+            root, output_size, modality, representation, augment, cache, cache_dir, seed, crop, crop_size, photometric, depth_norm=depth_norm
         )
 
     def _discover(self) -> list[SampleRecord]:

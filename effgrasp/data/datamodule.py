@@ -178,6 +178,8 @@ class GraspDataModule(L.LightningDataModule):
             workers are persistent, so it lasts across epochs); ``"disk"`` shares one cache across workers
             and runs.  In the main process the train and eval readers share one memory cache.
         test_root: optional folder of separate test data (same format); see the module docstring.
+        depth_norm: the depth channel's normalisation, ``"mean"`` (GG-CNN's) or ``"table"`` (view-robust),
+            :mod:`effgrasp.data.depth_norm`; checkpoints record it.
     """
 
     def __init__(
@@ -199,6 +201,7 @@ class GraspDataModule(L.LightningDataModule):
         cache_dir: str | Path | None = None,
         test_root: str | Path | None = None,
         photometric: bool = True,
+        depth_norm: str = "mean",
     ) -> None:
         super().__init__()
         if split not in SPLIT_KINDS:
@@ -217,6 +220,7 @@ class GraspDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.augment = augment
         self.photometric = photometric
+        self.depth_norm = depth_norm
         self.cache = cache
         self.cache_dir = cache_dir
         self.test_root = test_root
@@ -236,6 +240,7 @@ class GraspDataModule(L.LightningDataModule):
                 cache_dir=self.cache_dir,
                 seed=self.seed,
                 photometric=self.photometric and augment,
+                depth_norm=self.depth_norm,
             )
             other = self._datasets.get(not augment)
             if other is not None and hasattr(other, "cache"):
@@ -263,6 +268,7 @@ class GraspDataModule(L.LightningDataModule):
                 cache_dir=self.cache_dir,
                 seed=self.seed,
                 photometric=False,
+                depth_norm=self.depth_norm,
             )
         return self._test_dataset
 

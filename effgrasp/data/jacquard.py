@@ -70,12 +70,13 @@ class JacquardDataset(GraspDataset):
         depth: str = "perfect",
         crop_size: int | None = None,
         photometric: bool = True,
+        depth_norm: str = "mean",
     ) -> None:
         if depth not in DEPTH_KINDS:
             raise ValueError(f"depth must be one of {DEPTH_KINDS}, got {depth!r}")
         self.depth_kind = depth
         super().__init__(
-            root, output_size, modality, representation, augment, cache, cache_dir, seed, "center", crop_size, photometric
+            root, output_size, modality, representation, augment, cache, cache_dir, seed, "center", crop_size, photometric, depth_norm=depth_norm
         )
 
     def _discover(self) -> list[SampleRecord]:

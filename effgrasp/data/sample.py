@@ -12,6 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from effgrasp.data.depth_norm import normalise_depth
+
 CHANNEL_NAMES = {"d": ("d",), "rgb": ("r", "g", "b"), "rgbd": ("d", "r", "g", "b")}  # input channels, in order
 MODALITY_CHANNELS = {modality: len(names) for modality, names in CHANNEL_NAMES.items()}  # their counts
 SPLIT_KINDS = ("image", "object", "all")  # how a dataset is split into train / val / test (``data.split``)
@@ -40,16 +42,6 @@ class RawSample:
     path: Path = Path()
 
 
-def normalise_depth(depth: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``clip(d - mean(d), -1, 1)`` of an ``(S, S)`` depth map in metres (GG-CNN's normalisation).
-
-    ``out``: an ``(S, S)`` float32 array to write into (default: a new one).
-    """
-    depth = depth.astype(np.float32, copy=False)
-    out = np.subtract(depth, depth.mean(), out=out)
-    return np.clip(out, -1.0, 1.0, out=out)
-
-
 def normalise_rgb(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``rgb / 255 - mean`` of an ``(S, S, 3)`` uint8 image, mean over all pixels and channels; ``(3, S, S)``.
 
@@ -66,12 +58,14 @@ def normalise_rgb(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def network_input(rgb: np.ndarray | None, depth: np.ndarray | None, modality: str) -> np.ndarray:
-    """The ``(C, S, S)`` float32 network input of a transformed sample (channel order in the module doc)."""
+def network_input(rgb: np.ndarray | None, depth: np.ndarray | None, modality: str,
+                  depth_norm: str = "mean") -> np.ndarray:
+    """The ``(C, S, S)`` float32 network input of a transformed sample (channel order in the module doc;
+    the depth channel normalised by ``depth_norm``, :mod:`effgrasp.data.depth_norm`)."""
     reference = depth if "d" in modality else rgb
     out = np.empty((MODALITY_CHANNELS[modality], *reference.shape[:2]), np.float32)
     if "d" in modality:
-        normalise_depth(depth, out=out[0])
+        normalise_depth(depth, out=out[0], depth_norm=depth_norm)
     if "rgb" in modality:
         normalise_rgb(rgb, out=out[-3:])
     return out

@@ -1,0 +1,106 @@
+"""The depth channel's normalisation (``data.depth_norm``), one function for training, eval, predict and the
+detector; every checkpoint records its choice (``data.depth_norm``; old checkpoints without it read ``mean``).
+
+``mean`` (GG-CNN's, the paper's configs): ``clip(d - mean(d), -1, 1)``.  A tilted view saturates it: on an
+oblique camera the bare table alone spans a metre of depth (Cornell: 0.76 → 2.0 m), far more than any object.
+
+``table`` (view-robust): depth relative to the supporting surface, in metres, ``clip(d - surface, -1, 1)``:
+
+1. a plane fitted to the *inverse* depth by trimmed least squares — exact for a flat table seen at any tilt
+   through a pinhole camera (``1/z`` of a plane is affine in the pixel coordinates), robust to objects and a
+   background as long as the table is the largest surface (each of ``PLANE_ITERATIONS`` refits keeps the
+   ``PLANE_KEEP`` fraction of grid points nearest the previous fit);
+2. a grey-level closing (dilation then erosion, a ``window`` × ``window`` square, ``window = TABLE_WINDOW ·
+   side``) of what the plane leaves: it keeps steps (a table edge, the floor beyond), planes and plateaus
+   larger than the window, and fills every closer structure narrower than the window — the objects.  So the
+   bare table, the floor and a far wall read ≈ 0, an object reads ``-(its height along the view ray)``, and the
+   curvature a plane cannot follow (depth written as Euclidean range, lens effects) is removed up to the
+   closing's bias on a convex surface (``a · (window / 2)²`` for a bowl ``a · r²``; a flat table written as range
+   through a 55° view tilted 30° at 0.8 m keeps at most 3.1 cm of its 30 cm span, ``tests/test_depth_norm.py``).
+
+Objects narrower than the window in at least one direction are kept whole; a larger one keeps its outline.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+DEPTH_NORMS = ("mean", "table")
+PLANE_GRID = 32  # grid points per side used by the plane fit
+PLANE_ITERATIONS = 6
+PLANE_KEEP = 0.5
+TABLE_WINDOW = 0.35  # closing window as a fraction of the image side
+
+
+def check_depth_norm(depth_norm: str) -> str:
+    """``depth_norm`` itself; ``ValueError`` naming the choices when it is not one of :data:`DEPTH_NORMS`."""
+    if depth_norm not in DEPTH_NORMS:
+        raise ValueError(f"depth_norm must be one of {DEPTH_NORMS}, got {depth_norm!r}")
+    return depth_norm
+
+
+def _plane_terms(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.stack([np.ones_like(u), u, v], axis=-1)
+
+
+def table_plane(depth: np.ndarray) -> np.ndarray:
+    """The depth ``(H, W)`` (metres) of the plane fitted to the inverse of ``depth`` (see the module doc).
+
+    Pixels ``<= 0`` (holes) are ignored; with fewer than 3 valid grid points the surface is the median depth.
+    """
+    height, width = depth.shape
+    rows = np.linspace(0, height - 1, min(PLANE_GRID, height)).round().astype(int)
+    cols = np.linspace(0, width - 1, min(PLANE_GRID, width)).round().astype(int)
+    grid_v, grid_u = np.meshgrid(rows, cols, indexing="ij")
+    values = depth[grid_v, grid_u].astype(np.float64)
+    valid = np.isfinite(values) & (values > 0)
+    if valid.sum() < 3:
+        positive = depth[depth > 0]
+        return np.full(depth.shape, float(np.median(positive)) if positive.size else 1.0, np.float32)
+    terms = _plane_terms(grid_u[valid] / max(width - 1, 1), grid_v[valid] / max(height - 1, 1))
+    target = 1.0 / values[valid]
+    keep = np.ones(target.shape, bool)
+    for _ in range(PLANE_ITERATIONS):
+        coef = np.linalg.lstsq(terms[keep], target[keep], rcond=None)[0]
+        residual = np.abs(terms @ coef - target)
+        keep = residual <= np.quantile(residual, PLANE_KEEP)
+    u = np.arange(width, dtype=np.float64) / max(width - 1, 1)
+    v = np.arange(height, dtype=np.float64) / max(height - 1, 1)
+    inverse = coef[0] + coef[1] * u[None, :] + coef[2] * v[:, None]
+    floor = 1.0 / max(float(np.nanmax(values[valid])) * 10.0, 1e-3)  # a plane running to infinity in view
+    return (1.0 / np.maximum(inverse, floor)).astype(np.float32)
+
+
+def table_relative(depth: np.ndarray, window: int | None = None) -> np.ndarray:
+    """``depth - surface`` ``(H, W)`` float32 metres: ≈ 0 on the table and the background, negative on objects.
+
+    ``window``: side of the closing's square in pixels (default ``TABLE_WINDOW`` of the shorter side, odd).
+    """
+    depth = depth.astype(np.float32, copy=False)
+    residual = depth - table_plane(depth)
+    if window is None:
+        window = int(round(TABLE_WINDOW * min(depth.shape))) | 1
+    if window > 1:
+        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (window, window))
+        residual = residual - cv2.morphologyEx(residual, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REFLECT)
+    return residual
+
+
+def normalise_depth(depth: np.ndarray, out: np.ndarray | None = None, depth_norm: str = "mean") -> np.ndarray:
+    """The network's depth channel ``(S, S)`` float32 of a depth map in metres (module doc), clipped to ±1.
+
+    ``out``: an ``(S, S)`` float32 array to write into (default: a new one).
+    """
+    depth = depth.astype(np.float32, copy=False)
+    if depth_norm == "mean":
+        out = np.subtract(depth, depth.mean(), out=out)
+    elif depth_norm == "table":
+        relative = table_relative(depth)
+        if out is None:
+            out = relative
+        else:
+            out[...] = relative
+    else:
+        check_depth_norm(depth_norm)
+    return np.clip(out, -1.0, 1.0, out=out)

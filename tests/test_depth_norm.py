@@ -1,0 +1,89 @@
+"""The depth channel's normalisation (``effgrasp.data.depth_norm``), checked on analytic scenes: a table plane
+seen through a pinhole camera at any tilt, built by intersecting each pixel's ray with the plane in 3-D."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from effgrasp.data.depth_norm import normalise_depth, table_relative
+from effgrasp.data.sample import network_input
+
+
+def ray_directions(side: int, fov_deg: float) -> np.ndarray:
+    """``(side, side, 3)`` camera-frame rays (OpenCV frame, z = 1) of a square pinhole camera."""
+    focal = side / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    centre = (side - 1) / 2.0
+    v, u = np.mgrid[0:side, 0:side].astype(np.float64)
+    return np.stack([(u - centre) / focal, (v - centre) / focal, np.ones_like(u)], axis=-1)
+
+
+def plane_depth(side: int, fov_deg: float, tilt_deg: float, azimuth_deg: float, distance: float,
+                height: float = 0.0, euclidean: bool = False) -> np.ndarray:
+    """Depth ``(side, side)`` of the plane ``n · p = distance - height`` (``n`` tilted ``tilt_deg`` off the
+    optical axis toward ``azimuth_deg``): z-distance, or the Euclidean range along the ray."""
+    tilt, azimuth = math.radians(tilt_deg), math.radians(azimuth_deg)
+    normal = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])
+    rays = ray_directions(side, fov_deg)
+    scale = (distance - height) / (rays @ normal)  # ray parameter t at the plane; z = t since ray z = 1
+    points = rays * scale[..., None]
+    return (np.linalg.norm(points, axis=-1) if euclidean else points[..., 2]).astype(np.float32)
+
+
+@pytest.mark.parametrize("tilt", [0.0, 20.0, 35.0, 50.0])
+@pytest.mark.parametrize("azimuth", [0.0, 90.0, 215.0])
+def test_the_bare_tilted_table_reads_zero_everywhere(tilt: float, azimuth: float) -> None:
+    depth = plane_depth(224, 55.0, tilt, azimuth, 0.8)
+    relative = table_relative(depth)
+    assert np.abs(relative).max() < 1e-3, np.abs(relative).max()
+    # the paper's normalisation does not: the same view spans tens of centimetres once tilted
+    if tilt >= 35.0:
+        assert np.ptp(normalise_depth(depth, depth_norm="mean")) > 0.2
+
+
+def test_an_object_reads_its_depth_below_the_table_and_the_floor_beyond_the_edge_reads_zero() -> None:
+    """A 4 cm slab (48 px square) on a 40° tilted table whose far part (top rows) is a floor 0.6 m lower."""
+    side = 224
+    table = plane_depth(side, 55.0, 40.0, 90.0, 0.8)
+    slab = plane_depth(side, 55.0, 40.0, 90.0, 0.8, height=0.04)
+    floor = plane_depth(side, 55.0, 40.0, 90.0, 0.8, height=-0.6)
+    depth = table.copy()
+    depth[100:148, 90:138] = slab[100:148, 90:138]
+    depth[:40] = floor[:40]
+    relative = table_relative(depth)
+    expected_object = slab[100:148, 90:138] - table[100:148, 90:138]  # the oracle: the analytic planes
+    np.testing.assert_allclose(relative[100:148, 90:138], expected_object, atol=2e-3)
+    assert expected_object.max() < -0.03
+    outside = np.ones(depth.shape, bool)
+    outside[96:152, 86:142] = False
+    assert np.abs(relative[outside]).max() < 2e-3  # table and floor alike
+
+
+def test_range_depth_leaves_only_a_small_bowl() -> None:
+    """Depth written as Euclidean range (Cornell's) bends a flat table into a bowl that no plane follows; the
+    closing removes all of it but its bias where the bowl is convex: measured 3.1 cm at most for a 55° view
+    tilted 30° at 0.8 m, 30 cm of raw depth span."""
+    depth = plane_depth(224, 55.0, 30.0, 0.0, 0.8, euclidean=True)
+    relative = table_relative(depth)
+    assert np.abs(relative).max() < 0.035
+    assert np.median(np.abs(relative)) < 0.01
+    assert np.ptp(depth) > 0.3
+
+
+def test_network_input_uses_the_chosen_normalisation_and_checks_the_name() -> None:
+    depth = plane_depth(64, 55.0, 45.0, 30.0, 0.7)
+    table = network_input(None, depth, "d", depth_norm="table")
+    mean = network_input(None, depth, "d")
+    np.testing.assert_allclose(table[0], np.clip(table_relative(depth), -1, 1))
+    np.testing.assert_allclose(mean[0], np.clip(depth - depth.mean(), -1, 1), atol=1e-6)
+    with pytest.raises(ValueError, match="depth_norm must be one of"):
+        network_input(None, depth, "d", depth_norm="plane")
+
+
+def test_holes_and_a_tiny_map_do_not_break_the_fit() -> None:
+    depth = plane_depth(32, 55.0, 30.0, 0.0, 0.8)
+    depth[:, :20] = 0.0
+    assert np.isfinite(table_relative(depth)).all()
+    assert np.isfinite(table_relative(np.zeros((8, 8), np.float32))).all()
