@@ -244,7 +244,6 @@ def test_tables_cli_reports_a_missing_directory(tmp_path, capsys):
     assert "no such sweep directory" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_reproduce_smoke_writes_the_tables_and_figure(tmp_path):
     from experiments.reproduce_smoke import reproduce_smoke
 

@@ -89,10 +89,9 @@ def test_distributed_epoch_sampler_covers_every_key_once(n):
             assert interleaved == list(single)
 
 
-# --- slow: processes ----------------------------------------------------------------------------------
+# --- processes (about 1 min together on 2 CPU cores; part of `make test`) -----------------------------
 
 
-@pytest.mark.slow
 def test_sigkill_and_resume_matches_an_uninterrupted_run(synthetic_root, tmp_path):
     """SIGKILL after ≥ 1 finished epoch at a random moment, resume with ``ckpt_path=last``: same weights and
     the same val / test figures as a run that was never interrupted.
@@ -153,7 +152,6 @@ def test_sigkill_and_resume_matches_an_uninterrupted_run(synthetic_root, tmp_pat
     assert "1 grasps dropped (NaN)" in (killed_dir / "train.log").read_text()  # the dirty line: a counted skip
 
 
-@pytest.mark.slow
 def test_multirun_goes_on_after_a_failing_job(synthetic_root, tmp_path):
     """``-m data.output_size=30,64``: job 0 fails its config check, job 1 still trains; job 0's metrics.json
     records the failure."""
@@ -182,7 +180,6 @@ def test_multirun_goes_on_after_a_failing_job(synthetic_root, tmp_path):
     assert "| 30 | RGB-D | — | 98.9 | 0 + 1 failed |" in markdown  # the failed setting keeps its row
 
 
-@pytest.mark.slow
 def test_ddp_two_cpu_processes_match_one_process(synthetic_root, tmp_path):
     """DDP (gloo, 2 CPU processes) validates the val part exactly as one process does on the same weights:
     the metric's and the losses' states are sum-reduced (`GraspSuccessRate`, `torchmetrics.MeanMetric`

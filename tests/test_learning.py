@@ -1,5 +1,5 @@
 """Learning works: a few hundred optimiser steps on one real Cornell sample drive its top-1 grasp to success
-under the rectangle metric (the same loss, decoder and metric as training); and, not slow, a tiny net
+under the rectangle metric (the same loss, decoder and metric as training: about 20 s); and a tiny net
 trained through the real ``train(cfg)`` on a few generated synthetic scenes beats the untrained net on val."""
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from effgrasp.module import grasp_loss
 from effgrasp.representation import GaussianEncoder, decode
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("mdafn", [True])
 def test_overfit_one_real_cornell_sample(data_root, mdafn):
     torch.manual_seed(0)

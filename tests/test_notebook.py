@@ -1,5 +1,5 @@
 """notebooks/explore_maps.ipynb: committed clean (valid JSON, no outputs, only installed imports) and runs
-headless end to end in the venv's kernel (slow: it trains a tiny checkpoint), so that it cannot rot."""
+headless end to end in the venv's kernel (it trains a tiny checkpoint: about 25 s), so that it cannot rot."""
 
 from __future__ import annotations
 
@@ -79,7 +79,6 @@ def outputs(nb: nbformat.NotebookNode) -> tuple[str, int]:
     return "".join(text), figures
 
 
-@pytest.mark.slow
 def test_notebook_executes_headless(tmp_path, monkeypatch):
     """Without a checkpoint it trains a tiny one, then shows synthetic, Cornell and Jacquard samples; run
     again on that checkpoint with no real data, it says so and shows only the synthetic scenes."""
