@@ -2,7 +2,7 @@
 
     from effgrasp.detector import GraspDetector
 
-    detector = GraspDetector.from_checkpoint("weights/effgrasp_lite.ckpt")
+    detector = GraspDetector.from_checkpoint("weights/effgrasp_lite-d-cornell.ckpt")  # or effgrasp_lite-d.ckpt
     grasps = detector.detect(rgb=rgb, depth=depth_mm, depth_scale=0.001,
                              intrinsics={"fx": 615.0, "fy": 615.0, "cx": 319.5, "cy": 239.5})
     best = grasps[0]   # best.position_m (x, y, z) metres, best.yaw radians, best.opening_m metres
@@ -31,7 +31,9 @@ Conventions (DESIGN.md, "Precision, weights and the camera frame"):
   x-axis toward image *up* (counter-clockwise as seen), modulo π.
 - camera frame (OpenCV): x right, y down, z out of the lens (forward); metres. ``position_m`` is the
   back-projected grasp centre ``((u - cx) Z / fx, (v - cy) Z / fy, Z)``, ``Z`` the median of the valid
-  depths in a ``(2 r + 1)²`` window around the centre (``depth_window`` = r pixels, default 3).
+  depths in a ``(2 r + 1)²`` window around the centre (``depth_window`` = r pixels, default 3), clipped to
+  the image. A grasp whose window holds no valid depth (holes, or a centre outside the image: the padded
+  border of a crop larger than the image) keeps ``position_m`` and the other metric fields None.
 - ``yaw``: the right-handed rotation about +z of the opening direction from the camera x-axis, in
   [-π/2, π/2): ``yaw = -angle`` (mod π). The opening direction is ``(cos yaw, sin yaw, 0)`` in the camera frame.
 - ``opening_m`` / ``jaw_m``: the pixel lengths back-projected at ``Z`` along their own image directions
@@ -61,6 +63,7 @@ from torch import nn
 from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import InputError
+from effgrasp.geometry import wrap_angle
 from effgrasp.precision import prepare_net, run_net
 from effgrasp.representation import decode
 
@@ -170,19 +173,21 @@ def back_project(u: float, v: float, z: float, intrinsics: Intrinsics) -> tuple[
 def window_depth(depth: np.ndarray, u: float, v: float, radius: int = 3) -> float | None:
     """Median of the valid depths (finite, > 0) of ``depth`` in the ``(2 radius + 1)²`` window at ``(u, v)``.
 
-    ``depth``: ``(H, W)`` metres with holes as 0 / NaN / inf. Returns None when the window holds no valid
-    depth (or lies outside the image).
+    ``depth``: ``(H, W)`` metres with holes as 0 / NaN / inf; ``(u, v)``: pixels (column, row), anywhere:
+    the window is clipped to the image. Returns None when the clipped window holds no valid depth, or when
+    it lies wholly outside the image (a grasp in the padded border of a crop larger than the image).
     """
+    if not (math.isfinite(u) and math.isfinite(v)):
+        return None
     height, width = depth.shape
     col, row = int(round(u)), int(round(v))
-    patch = depth[max(row - radius, 0):min(row + radius + 1, height), max(col - radius, 0):min(col + radius + 1, width)]
+    top, bottom = max(row - radius, 0), min(row + radius + 1, height)
+    left, right = max(col - radius, 0), min(col + radius + 1, width)
+    if top >= bottom or left >= right:  # the window lies wholly outside the image
+        return None
+    patch = depth[top:bottom, left:right]
     valid = patch[np.isfinite(patch) & (patch > 0)]
     return float(np.median(valid)) if valid.size else None
-
-
-def wrap_half_pi(angle: float) -> float:
-    """``angle`` wrapped into [-π/2, π/2) (a grasp's angle is defined modulo π)."""
-    return (angle + math.pi / 2) % math.pi - math.pi / 2
 
 
 # ----------------------------------------------------------------------------------------------- grasps
@@ -232,24 +237,23 @@ class Grasp:
         return asdict(self)
 
 
-def metric_grasp(grasp: Grasp, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3,
-                 what: str = "depth") -> Grasp:
+def metric_grasp(grasp: Grasp, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3) -> Grasp:
     """``grasp`` with its metric fields filled in from ``depth`` (``(H, W)`` metres, holes 0/NaN) and
     ``intrinsics`` (see the module doc for the formulas).
 
-    Raises `InputError` when the depth window at the grasp centre holds no valid depth.
+    When the depth window at the grasp centre holds no valid depth (all holes, or the centre outside the
+    image) the grasp is returned as it is: its metric fields stay None, never a guessed depth.
     """
     z = window_depth(depth, grasp.cx, grasp.cy, radius)
     if z is None:
-        raise InputError(f"{what}: no valid depth (all holes) within {radius} px of the grasp at "
-                         f"({grasp.cx:.1f}, {grasp.cy:.1f}); fill the holes or raise depth_window")
+        return grasp
     position = back_project(grasp.cx, grasp.cy, z, intrinsics)
     c, s = math.cos(grasp.angle), math.sin(grasp.angle)
     # Opening direction in the image (x right, y down) is (c, -s); the jaw direction (s, c).
     opening = grasp.length_px * z * math.hypot(c / intrinsics.fx, s / intrinsics.fy)
     jaw = grasp.jaw_px * z * math.hypot(s / intrinsics.fx, c / intrinsics.fy)
     return Grasp(grasp.cx, grasp.cy, grasp.angle, grasp.length_px, grasp.jaw_px, grasp.score,
-                 position_m=position, yaw=wrap_half_pi(-grasp.angle), opening_m=opening, jaw_m=jaw,
+                 position_m=position, yaw=wrap_angle(-grasp.angle), opening_m=opening, jaw_m=jaw,
                  approach=APPROACH)
 
 
@@ -415,6 +419,7 @@ class GraspDetector:
         self.info = dict(info)
         data = self.info.get("data", {}) or {}
         self.modality = str(data.get("modality", "rgbd"))
+        self.depth_norm = str(data.get("depth_norm", "mean"))  # checkpoints before depth_norm: mean
         self.output_size = int(data.get("output_size", 300))
         self.runtime = runtime
         self.session = None
@@ -486,7 +491,7 @@ class GraspDetector:
         net_depth = metres if self.needs_depth else None  # holes: resample_depth, in the transform
         warped = transform(net_rgb, net_depth, None, np.zeros((0, 4, 2), np.float32), index=0)
         side = float(crop) if crop is not None else float(min(reference.shape[:2]))
-        return network_input(warped.rgb, warped.depth, self.modality), metres, camera, warped.matrix, side
+        return network_input(warped.rgb, warped.depth, self.modality, self.depth_norm), metres, camera, warped.matrix, side
 
     # -------------------------------------------------------------------- batches
     def infer_batch(self, rgbs: Sequence[Any] | None = None, depths: Sequence[Any] | None = None, k: int = 5,
@@ -529,7 +534,8 @@ class GraspDetector:
         for i, (_, metres, camera, matrix, side) in enumerate(prepared):
             grasps = pixel_grasps(rows[i], matrix)
             if camera is not None:
-                grasps = [metric_grasp(g, metres, camera, self.depth_window, names[i]) for g in grasps]
+                grasps = [metric_grasp(g, metres, camera, self.depth_window) for g in grasps]
+                log_grasps_without_depth(grasps, names[i], self.depth_window)
             frame_maps = {key: value[i:i + 1].cpu() for key, value in maps.items()}
             detections.append(Detection(grasps, frame_maps, matrix, side))
         done = time.perf_counter()
@@ -554,6 +560,14 @@ class GraspDetector:
                 adds the metric fields and enables ``rescale="auto"``.
         """
         return self.infer_batch([rgb], [depth], k, intrinsics, depth_scale)[0].grasps
+
+
+def log_grasps_without_depth(grasps: Sequence[Grasp], what: str, radius: int) -> None:
+    """Log (warning) how many of a frame's ``grasps`` got no metric fields for want of a valid depth."""
+    missing = sum(grasp.position_m is None for grasp in grasps)
+    if missing:
+        log.warning("%s: %d of %d grasps have no valid depth within %d px of their centre (holes, or outside "
+                    "the image): position_m is None for them", what, missing, len(grasps), radius)
 
 
 def _per_frame(intrinsics: Any, count: int) -> bool:

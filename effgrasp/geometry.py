@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 _AREA_EPS = 1e-10  # px^2; polygons with |area| below this count as degenerate (IoU 0).
@@ -31,12 +32,31 @@ def _as_float_tensor(x: torch.Tensor) -> torch.Tensor:
     return t
 
 
-def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wrap angles (radians) into [-pi/2, pi/2) modulo pi; same shape and dtype as the input."""
-    a = _as_float_tensor(angle)
-    w = torch.remainder(a + math.pi / 2, math.pi) - math.pi / 2
-    # remainder may round up to exactly pi for tiny negative inputs; keep the interval half-open.
-    return torch.where(w >= math.pi / 2, w - math.pi, w)
+def _wrap_with(angle, remainder, where):  # noqa: ANN001, ANN202 - torch or numpy operands alike
+    """`wrap_angle` with the array library's ``remainder`` and ``where`` (torch's or numpy's)."""
+    wrapped = remainder(angle + math.pi / 2, math.pi) - math.pi / 2
+    # the remainder rounds up to exactly pi for inputs a few ulp below -pi/2 (and then gives +pi/2):
+    # the guard keeps the interval half-open, so +pi/2 itself also maps to -pi/2.
+    return where(wrapped >= math.pi / 2, wrapped - math.pi, wrapped)
+
+
+def wrap_angle(angle: torch.Tensor | np.ndarray | float) -> torch.Tensor | np.ndarray | float:
+    """Wrap grasp angles (radians) into [-pi/2, pi/2) modulo pi: the one angle wrap of the package.
+
+    Args:
+        angle: a torch tensor, a numpy array (any shape) or a Python / numpy scalar, radians.
+    Returns:
+        the same kind as the input: a tensor of the same shape and floating dtype (integers become
+        float64), a numpy array likewise, or a Python float for a scalar. Exactly ``+pi/2`` maps to
+        ``-pi/2``, and so does everything that rounds to it.
+    """
+    if isinstance(angle, torch.Tensor):
+        return _wrap_with(_as_float_tensor(angle), torch.remainder, torch.where)
+    array = np.asarray(angle)
+    if not np.issubdtype(array.dtype, np.floating):
+        array = array.astype(np.float64)
+    wrapped = _wrap_with(array, np.remainder, np.where)
+    return float(wrapped) if np.ndim(angle) == 0 and not isinstance(angle, np.ndarray) else wrapped
 
 
 def angle_difference(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

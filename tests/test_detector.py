@@ -121,6 +121,32 @@ def test_pinhole_back_projection_hand_worked():
         assert parse_intrinsics(form) == camera
 
 
+def test_window_depth_is_clipped_to_the_image_hand_worked():
+    """Windows half outside the image use the part inside; wholly outside (left, above, right, below) is None."""
+    rows, cols = np.mgrid[0:10, 0:100]
+    depth = (0.5 + (10 * rows + cols) / 1000).astype(np.float64)  # each pixel's value names its place
+    # centre two columns left of the image, radius 3: rows 4..9, columns 0..1 inside -> 12 values;
+    # sorted, the 6th and 7th are rows 6 and 7 of column 1 and 0: (0.561 + 0.570) / 2
+    assert window_depth(depth, -2.0, 7.0, radius=3) == pytest.approx(0.5655)
+    # one column beyond the right edge: columns 97..99 of rows 2..8 -> median row 5, column 98
+    assert window_depth(depth, 100.0, 5.0, radius=3) == pytest.approx(0.5 + 0.050 + 0.098)
+    for u, v in ((-50.0, 5.0), (5.0, -50.0), (-3.6, 5.0), (103.6, 5.0), (5.0, 13.6), (float("nan"), 5.0)):
+        assert window_depth(depth, u, v, radius=3) is None, (u, v)
+    assert window_depth(depth, -3.4, 5.0, radius=3) == pytest.approx(0.5 + 0.050)  # column 0 only
+
+
+def test_grasp_outside_the_image_keeps_position_none():
+    """A grasp centre outside the image (any side) gets no metric fields: never another region's depth, never
+    an error that would abort a batch."""
+    camera = Intrinsics(fx=500.0, fy=500.0, cx=49.5, cy=4.5)
+    depth = np.full((10, 100), 0.8, np.float32)
+    for cx, cy in ((-50.0, 5.0), (150.0, 5.0), (20.0, -40.0), (20.0, 60.0)):
+        grasp = metric_grasp(Grasp(cx, cy, 0.3, 40.0, 10.0, 0.9), depth, camera)
+        assert grasp == Grasp(cx, cy, 0.3, 40.0, 10.0, 0.9)  # pixel fields kept, metric fields None
+    holes = np.full((10, 100), np.nan, np.float32)
+    assert metric_grasp(Grasp(20.0, 5.0, 0.3, 40.0, 10.0, 0.9), holes, camera).position_m is None
+
+
 def test_yaw_sign_and_opening_direction():
     """angle +30° (counter-clockwise as seen) → yaw -30°: the fingers lie along (cos yaw, sin yaw, 0)."""
     camera = Intrinsics(600.0, 600.0, 319.5, 239.5)
@@ -164,63 +190,107 @@ def test_ground_truth_centres_land_on_the_object_and_yaw_crosses_the_bar(setup):
 # ----------------------------------------------------------------------------------------------- detector
 
 
+# The generator's default camera (`effgrasp.synth.generate.generate_scenes`): 0.4 m of the table seen from
+# 0.6 m, on 128 px images here, which the tiny checkpoint resizes to SIZE px.
+VIEW_M, TABLE_M, RES = 0.4, 0.6, 128
+
+
+def zoomed_frame(rgb: np.ndarray, depth: np.ndarray, camera: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The centre half of a frame magnified 2× (a closer view at the same distance): (rgb, depth, camera).
+
+    Pixel ``u`` of the centre ``[q, q + RES/2)`` (q = RES/4) lands at ``2 (u - q) + 0.5`` (pixel centres),
+    so ``fx`` doubles and ``cx → 2 (cx - q) + 0.5``.
+    """
+    q = RES // 4
+    rgb2 = cv2.resize(rgb[q:q + RES // 2, q:q + RES // 2], (RES, RES), interpolation=cv2.INTER_LINEAR)
+    depth2 = cv2.resize(depth[q:q + RES // 2, q:q + RES // 2], (RES, RES), interpolation=cv2.INTER_NEAREST)
+    zoom = {"fx": 2 * camera["fx"], "fy": 2 * camera["fy"], "cx": 2 * (camera["cx"] - q) + 0.5,
+            "cy": 2 * (camera["cy"] - q) + 0.5}
+    return rgb2, depth2, zoom
+
+
 def test_checkpoint_records_pixel_scale_and_auto_crop(setup):
+    """Hand-worked: 0.4 m over 128 px resized to 64 px is 6.25 mm per network pixel; an image from the training
+    camera is used whole; the same scene with 64 px more all round (a wider view) is cropped back to 128 px and
+    gives the original grasps shifted by 64 px; a view magnified 2× needs a 256 px crop (padded)."""
     detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    assert detector.pixel_scale_m == pytest.approx(VIEW_M / SIZE)
     rgb, depth, _, scene = scene_arrays(setup["scenes"][0])
     camera = scene["camera"]
-    assert detector.pixel_scale_m == pytest.approx(camera["eye"][2] / camera["fx"] * camera["width"] / SIZE)
-    # on an image from the training camera, the scale-aware crop is the whole image
-    found = detector.infer_batch([rgb], [depth], k=3, intrinsics=camera)[0]
-    assert found.crop_size == pytest.approx(camera["width"], rel=0.02)
-    # the same scene with a wider field of view (image padded by 64 px): auto crops back to the
-    # training scale, so the grasps are the original ones shifted by the padding; off does not
+    assert detector.infer_batch([rgb], [depth], k=3, intrinsics=camera)[0].crop_size == pytest.approx(RES, rel=0.02)
     pad = 64
     wide_rgb = cv2.copyMakeBorder(rgb, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
     wide_depth = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
     wide = {"fx": camera["fx"], "fy": camera["fy"], "cx": camera["cx"] + pad, "cy": camera["cy"] + pad}
-    by_hand = camera["width"] * camera["eye"][2] / float(np.median(wide_depth))  # S · scale · f / Z_plane
-    base = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, crop_size=by_hand)
-    auto = detector.detect(wide_rgb, wide_depth, k=3, intrinsics=wide)
-    by_crop = base.detect(wide_rgb, wide_depth, k=3)
-    assert np.allclose([(g.cx, g.cy, g.angle) for g in auto], [(g.cx, g.cy, g.angle) for g in by_crop], atol=1e-4)
+    found = detector.infer_batch([wide_rgb], [wide_depth], k=3, intrinsics=wide)[0]
+    assert found.crop_size == pytest.approx(RES, rel=0.02)
     original = detector.detect(rgb, depth, k=3, intrinsics=camera)
-    assert np.allclose([(g.cx, g.cy) for g in auto], [(g.cx + pad, g.cy + pad) for g in original], atol=3.0)
-    assert detector.infer_batch([wide_rgb], [wide_depth], k=1, intrinsics=wide)[0].crop_size == pytest.approx(
-        camera["width"], rel=0.02)
+    assert len(found.grasps) == len(original) == 3
+    assert np.allclose([(g.cx, g.cy) for g in found.grasps], [(g.cx + pad, g.cy + pad) for g in original], atol=3.0)
+    assert all(g.position_m is not None and 0.5 < g.position_m[2] <= TABLE_M + 0.01 for g in found.grasps)
     off = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, rescale="off")
-    assert off.infer_batch([wide_rgb], [wide_depth], k=1, intrinsics=wide)[0].crop_size == camera["width"] + 2 * pad
-    assert all(g.position_m is not None and g.position_m[2] > 0.5 for g in auto)
+    assert off.infer_batch([wide_rgb], [wide_depth], k=1, intrinsics=wide)[0].crop_size == RES + 2 * pad
+    zoom = zoomed_frame(rgb, depth, camera)
+    assert detector.infer_batch([zoom[0]], [zoom[1]], k=1, intrinsics=zoom[2])[0].crop_size == pytest.approx(
+        2 * RES, rel=0.03)
 
 
-def test_detect_numpy_equals_predict_files(setup, tmp_path, capsys):
-    """uint16 millimetres from a 'driver' + depth_scale through the API = the same frame as files through
-    effgrasp-predict (with a camera file)."""
+@pytest.mark.parametrize("how", ["rescale=auto on a close view", "crop_size larger than the image"])
+def test_grasps_in_the_padded_border_get_no_position(setup, how):
+    """The network sees a replicated border around the image; the grasps it finds there lie outside the image
+    (on every side) and get ``position_m=None``; those whose depth window touches the image get the table's
+    depth (0.6 m, the bar's top a little nearer). No frame aborts."""
+    rgb, depth, _, scene = scene_arrays(setup["scenes"][0])
+    if how.startswith("rescale"):
+        rgb, depth, camera = zoomed_frame(rgb, depth, scene["camera"])
+        detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    else:
+        camera = scene["camera"]
+        detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, crop_size=3 * RES)
+    grasps = detector.detect(rgb, depth, k=30, intrinsics=camera)
+    # the radius-3 window of round(c) overlaps [0, RES) exactly when c is in [-3.5, RES + 2.5)
+    touches = [-3.5 <= g.cx < RES + 2.5 and -3.5 <= g.cy < RES + 2.5 for g in grasps]
+    assert any(min(g.cx, g.cy) < -4 for g in grasps) and any(max(g.cx, g.cy) > RES + 3 for g in grasps)
+    for grasp, inside in zip(grasps, touches, strict=True):
+        assert (grasp.position_m is not None) == inside, grasp
+        if inside:
+            assert TABLE_M - 0.1 < grasp.position_m[2] <= TABLE_M + 0.01, grasp
+
+
+def test_predict_metric_fields_follow_the_pinhole_model(setup, tmp_path, capsys):
+    """uint16 millimetres from a 'driver' (with holes) and a camera file, through effgrasp-predict: every
+    record's metric fields equal the pinhole model computed here from the raw PNG with numpy — Z the median
+    of the valid millimetres / 1000 in the 7×7 window, position ``Z K⁻¹ (u, v, 1)``, the opening the distance
+    of the two finger ends back-projected at Z, yaw = -angle wrapped to [-90°, 90°)."""
     rgb, depth, _, scene = scene_arrays(setup["scenes"][1])
     depth_mm = np.round(depth * 1000).astype(np.uint16)
     depth_mm[:3, :3] = 0  # a few holes, as drivers report them
     cv2.imwrite(str(tmp_path / "frame_rgb.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(tmp_path / "frame_depth.png"), depth_mm)
-    (tmp_path / "camera.json").write_text(json.dumps({"fx": scene["camera"]["fx"], "fy": scene["camera"]["fy"],
-                                                      "cx": scene["camera"]["cx"], "cy": scene["camera"]["cy"]}))
+    fx, fy, cx, cy = (scene["camera"][key] for key in ("fx", "fy", "cx", "cy"))
+    (tmp_path / "camera.json").write_text(json.dumps({"fx": fx, "fy": fy, "cx": cx, "cy": cy}))
     cfg = compose_config("predict", [f"ckpt_path={setup['ckpt']}", f"rgb={tmp_path / 'frame_rgb.png'}",
                                      f"depth={tmp_path / 'frame_depth.png'}", "depth_scale=0.001",
                                      f"camera={tmp_path / 'camera.json'}", f"out={tmp_path / 'out'}", "k=3",
                                      "threshold=-10"], tmp_path)
     records = predict(cfg)
     assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(records))
-    detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
-    grasps = detector.detect(rgb=rgb, depth=depth_mm, depth_scale=0.001, k=3, intrinsics=scene["camera"])
-    assert len(records) == len(grasps) >= 1
-    for record, grasp in zip(records, grasps, strict=True):
-        expected = grasp.to_record()
-        assert set(record) == set(expected) >= {"position_m", "yaw_deg", "opening_m", "jaw_m", "approach"}
-        for key, value in expected.items():
-            assert np.allclose(record[key], value, rtol=1e-5, atol=1e-6), key
-        assert record["yaw_deg"] == pytest.approx(-record["angle_deg"]) or abs(record["angle_deg"]) == 90
-    assert set(detector.timings) == {"preprocess", "net", "decode", "backproject"}
-    batch = detector.detect_batch([rgb, rgb], [depth_mm, depth_mm], k=3, intrinsics=scene["camera"],
-                                  depth_scale=0.001)
-    assert [[g.cx for g in frame] for frame in batch] == [[g.cx for g in grasps]] * 2
+    raw = cv2.imread(str(tmp_path / "frame_depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000
+    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    assert len(records) == 3
+    for record in records:
+        col, row = round(record["cx"]), round(record["cy"])
+        window = raw[max(row - 3, 0):row + 4, max(col - 3, 0):col + 4]
+        z = np.median(window[window > 0])
+        assert record["position_m"] == pytest.approx(z * np.linalg.solve(K, [record["cx"], record["cy"], 1.0]),
+                                                     abs=1e-6)
+        a = math.radians(record["angle_deg"])
+        half = record["length_px"] / 2 * np.array([math.cos(a), -math.sin(a)])  # image x right, y down
+        ends = [z * np.linalg.solve(K, [record["cx"] + s * half[0], record["cy"] + s * half[1], 1.0])
+                for s in (-1, 1)]
+        assert record["opening_m"] == pytest.approx(np.linalg.norm(ends[1] - ends[0]), rel=1e-6)
+        assert record["yaw_deg"] == pytest.approx((-record["angle_deg"] + 90) % 180 - 90)
+        assert -90 <= record["yaw_deg"] < 90 and record["approach"] == [0.0, 0.0, 1.0]
 
 
 # ----------------------------------------------------------------------------------------------- errors
@@ -246,10 +316,6 @@ def test_bad_input_gets_one_line_errors(setup):
             lambda fx=fx: detector.detect(rgb, depth, intrinsics={**camera, "fx": fx}))
     for K in (np.eye(4), [[1.0, 2.0], [3.0, 4.0]], np.eye(3)[:2]):
         assert "expected 3x3" in one_line_error(lambda K=K: detector.detect(rgb, depth, intrinsics=K))
-    holes = np.zeros_like(depth)
-    holes[:2, :2] = 0.6  # valid only in one corner: the grasps' depth windows are all holes
-    assert "no valid depth (all holes) within 3 px of the grasp" in one_line_error(
-        lambda: detector.detect(rgb, holes, k=5, intrinsics=camera))
     assert "no valid pixel" in one_line_error(lambda: detector.detect(rgb, np.zeros_like(depth)))
     assert "depth_scale=0.001" in one_line_error(lambda: detector.detect(rgb, depth * 1000))
     assert "rescale='sometimes'" in one_line_error(

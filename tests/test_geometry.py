@@ -249,3 +249,42 @@ def test_angle_difference_and_wrap() -> None:
     assert (angle_difference(w, a) < 1e-9).all()
     assert wrap_angle(torch.tensor(math.pi / 2)).item() == pytest.approx(-math.pi / 2)
     assert wrap_angle(torch.tensor(-1e-20, dtype=torch.float64)).item() < math.pi / 2
+
+
+BELOW_MINUS_HALF_PI = math.nextafter(-math.pi / 2, -math.inf)  # one ulp below -pi/2
+
+
+@pytest.mark.parametrize("angle, wrapped", [
+    (0.0, 0.0), (0.25, 0.25), (math.pi / 2, -math.pi / 2), (-math.pi / 2, -math.pi / 2),
+    (math.pi, 0.0), (3 * math.pi / 4, -math.pi / 4), (-3 * math.pi / 4, math.pi / 4),
+    (5 * math.pi / 4, math.pi / 4), (-5 * math.pi / 4, -math.pi / 4), (10 * math.pi + 0.3, 0.3),
+    # pi/2 - 1 ulp is the true answer; it rounds to +pi/2, outside the half-open interval: -pi/2
+    (BELOW_MINUS_HALF_PI, -math.pi / 2), (-1e-20, -1e-20),
+])
+def test_wrap_angle_hand_worked(angle: float, wrapped: float) -> None:
+    """One wrap for floats, numpy arrays and torch tensors, in [-pi/2, pi/2) with +pi/2 -> -pi/2."""
+    as_float = wrap_angle(angle)
+    assert isinstance(as_float, float) and as_float == pytest.approx(wrapped, abs=1e-12)
+    assert -math.pi / 2 <= as_float < math.pi / 2
+    as_array = wrap_angle(np.array([angle, angle]))
+    assert isinstance(as_array, np.ndarray) and as_array.dtype == np.float64
+    np.testing.assert_allclose(as_array, [wrapped, wrapped], atol=1e-12)
+    as_tensor = wrap_angle(torch.tensor([angle], dtype=torch.float64))
+    assert as_tensor.dtype == torch.float64 and as_tensor.item() == pytest.approx(wrapped, abs=1e-12)
+
+
+def test_wrap_angle_keeps_float32_and_the_guard_in_float32() -> None:
+    half_pi32 = np.float32(math.pi / 2)  # rounds above pi/2
+    assert wrap_angle(np.array([half_pi32, -half_pi32])).dtype == np.float32
+    assert (wrap_angle(np.array([half_pi32, -half_pi32])) == np.float32(-math.pi / 2)).all()
+    assert wrap_angle(torch.tensor([math.pi / 2], dtype=torch.float32)).item() == pytest.approx(-math.pi / 2)
+    assert wrap_angle(torch.tensor([3], dtype=torch.int64)).dtype == torch.float64
+
+
+def test_detector_yaw_uses_the_guarded_wrap() -> None:
+    """A grasp angle one ulp above +pi/2 (-angle rounds past -pi/2): the yaw stays in [-pi/2, pi/2)."""
+    from effgrasp.detector import Grasp, Intrinsics, metric_grasp
+
+    depth = np.full((8, 8), 0.5, np.float32)
+    grasp = metric_grasp(Grasp(4.0, 4.0, -BELOW_MINUS_HALF_PI, 10.0, 4.0, 1.0), depth, Intrinsics(100, 100, 4, 4))
+    assert grasp.yaw == -math.pi / 2
