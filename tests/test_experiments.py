@@ -348,3 +348,15 @@ def test_scale_factor_decision_follows_the_rule_on_a_worked_example():
     cells["one"][b] = cell(80, 11)
     chosen, lines = decide_scale_factor(cells)
     assert chosen == b and lines[-1].startswith("chosen: T = 8, sigma = relative")
+
+
+def test_reproduce_mini_without_cornell_says_how_to_pass_it_before_any_work(tmp_path, capsys):
+    """A fresh clone has no ``../shared/data/cornell``: one line naming ``CORNELL=PATH``, exit 2, and no
+    scene generated (the check comes first)."""
+    from experiments.reproduce_mini import main as reproduce_mini_main
+
+    missing = tmp_path / "no_cornell_here"
+    assert reproduce_mini_main(["--out", str(tmp_path / "out"), "--cornell-root", str(missing)]) == 2
+    message = capsys.readouterr().err.strip()
+    assert len(message.splitlines()) == 1 and "CORNELL=PATH" in message and str(missing) in message
+    assert not (tmp_path / "out" / "data").exists()
