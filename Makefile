@@ -4,12 +4,21 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test test-full lint demo bench bench-tta reproduce-smoke reproduce-mini clean
+.PHONY: install test test-full lint demo bench bench-tta gpu-check reproduce-smoke reproduce-mini clean
+
+# Which torch build: by default torch==2.13.0 from the index pip is configured with (from PyPI on Linux that is
+# the CUDA build, what a GPU user wants; this project's machine points pip at a local CPU wheel).
+# CPU=1: the CPU-only build from PyTorch's index (no CUDA libraries to download); TORCH_INDEX=URL: torch from
+# that index (e.g. another CUDA version's), PyPI kept for its dependencies. Both act on a fresh venv:
+# make clean install CPU=1.
+CPU ?=
+TORCH_INDEX ?= $(if $(CPU),https://download.pytorch.org/whl/cpu)
+TORCH_PIP_ARGS := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX) --extra-index-url https://pypi.org/simple)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	# torch first and exactly: an unpinned torch pulls a multi-GB CUDA build.
-	$(PY) -m pip install --quiet torch==2.13.0
+	# torch first, pinned, from the index chosen above; the package install then keeps it.
+	$(PY) -m pip install --quiet $(TORCH_PIP_ARGS) torch==2.13.0
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
@@ -18,6 +27,7 @@ install: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q
 
+# The tests marked slow too (demo-sized fp32 vs bf16 runs: tens of minutes on a CPU without bf16 units).
 test-full: $(STAMP)
 	$(PY) -m pytest -q
 
@@ -41,11 +51,19 @@ reproduce-smoke: $(STAMP)
 	$(PY) -m experiments.reproduce_smoke --out outputs/reproduce-smoke
 
 # The ablation (4 settings x 3 seeds) and the T sweep (5 T x 2 sigma x 2 seeds) on synthetic scenes and on the
-# Cornell images at CORNELL (object-wise), about an hour on a 2-core CPU; tables in outputs/reproduce-mini.
+# Cornell images at CORNELL (object-wise): 41 min on the project's 2-core CPU (docs/results/reproduce-mini.md);
+# tables in outputs/reproduce-mini. Without a Cornell folder: CORNELL=PATH, or MINI_ARGS='--sources synthetic'.
 CORNELL ?= ../shared/data/cornell
 MINI_ARGS ?=
 reproduce-mini: $(STAMP)
 	$(PY) -m experiments.reproduce_mini --out outputs/reproduce-mini --cornell-root $(CORNELL) $(MINI_ARGS)
+
+# The GPU path end to end in at most a few minutes on one GPU: trains model=effgrasp a few hundred steps on
+# generated scenes with trainer=gpu at the default precision, evaluates, runs GraspDetector.detect on the GPU;
+# report in outputs/gpu-check/gpu_check.{json,md} (experiments/gpu_check.py). Refuses where no GPU is visible.
+GPU_CHECK_ARGS ?=
+gpu-check: $(STAMP)
+	$(PY) -m experiments.gpu_check --out outputs/gpu-check $(GPU_CHECK_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check effgrasp tests benchmarks experiments
