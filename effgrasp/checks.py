@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from effgrasp.data.sample import MODALITY_CHANNELS, SPLIT_KINDS
 from effgrasp.errors import ConfigError, RunDirError
+from effgrasp.precision import PRECISION_NAMES, canonical_precision
 
 INIT_INPUT_CHOICES = ("strict", "adapt")  # init_input: must the checkpoint's input layer match, or be adapted
 
@@ -63,6 +64,21 @@ def _int_at_least(low: int) -> Callable[[Any], bool]:
     return lambda v: _is_int(v) and v >= low
 
 
+def _is_precision(runs_outside_lightning: bool) -> Callable[[Any], bool]:
+    """A check of a precision value: a name `effgrasp.precision.canonical_precision` accepts."""
+    def valid(value: Any) -> bool:
+        try:
+            canonical_precision(value, runs_outside_lightning)
+        except ConfigError:
+            return False
+        return True
+
+    return valid
+
+
+PRECISION_EXPECTED = f"one of {', '.join(PRECISION_NAMES[:6])} (Lightning's names; aliases 16, bf16, 32, 64)"
+
+
 def trainer_arguments() -> set[str]:
     """Names ``lightning.Trainer.__init__`` accepts (plus Hydra's ``_target_``)."""
     import lightning as L
@@ -91,6 +107,7 @@ def check_trainer(trainer: DictConfig | None) -> None:
            lambda v: v == "auto" or (_is_int(v) and (v >= 1 or v == -1)) or isinstance(v, list | str)
            or OmegaConf.is_list(v), "'auto', integer >= 1, or a list of device ids")
     _check(trainer, "trainer.", "deterministic", lambda v: isinstance(v, bool) or v == "warn", "true/false/warn")
+    _check(trainer, "trainer.", "precision", _is_precision(runs_outside_lightning=False), PRECISION_EXPECTED)
     if trainer.get("sync_batchnorm") and trainer.get("accelerator") == "cpu":
         raise ConfigError("trainer.sync_batchnorm=true with trainer.accelerator=cpu: SyncBatchNorm works on GPUs "
                           "only; pass trainer.sync_batchnorm=false for DDP on CPU processes")
@@ -175,6 +192,8 @@ def check_predict_config(cfg: DictConfig) -> None:
     _check(cfg, "", "max_pixels", _int_at_least(1), "integer >= 1")
     _check(cfg, "", "crop_size", lambda v: v is None or (_is_int(v) and v >= 1), "integer >= 1 or null")
     _check(cfg, "", "threshold", lambda v: v is None or _is_number(v), "number or null")
+    _check(cfg, "", "precision", lambda v: v is None or _is_precision(runs_outside_lightning=True)(v),
+           f"{PRECISION_EXPECTED} or null")
 
 
 def check_export_config(cfg: DictConfig) -> None:

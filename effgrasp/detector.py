@@ -50,6 +50,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import numbers
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -64,7 +65,7 @@ from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import InputError
 from effgrasp.geometry import wrap_angle
-from effgrasp.precision import prepare_net, run_net
+from effgrasp.precision import canonical_precision, prepare_net, run_net
 from effgrasp.representation import decode
 
 log = logging.getLogger("effgrasp.detector")
@@ -279,6 +280,15 @@ def as_rgb(rgb: Any, what: str = "rgb") -> np.ndarray:
     return np.ascontiguousarray(image[..., :3])
 
 
+def check_depth_scale(depth_scale: Any, what: str = "depth") -> float:
+    """``depth_scale`` (metres per stored depth unit) as a float: any finite real number > 0, numpy scalars
+    included; `InputError` naming ``what`` otherwise (booleans and strings too)."""
+    real = isinstance(depth_scale, numbers.Real) and not isinstance(depth_scale, (bool, np.bool_))
+    if not (real and math.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"{what}: depth_scale={depth_scale!r}; expected a number > 0 (metres per stored unit)")
+    return float(depth_scale)
+
+
 def as_depth(depth: Any, depth_scale: float = 1.0, what: str = "depth") -> np.ndarray:
     """A depth array times ``depth_scale`` as ``(H, W)`` float32 metres, holes (0, NaN, inf) kept as NaN.
 
@@ -296,8 +306,7 @@ def as_depth(depth: Any, depth_scale: float = 1.0, what: str = "depth") -> np.nd
     if depth.dtype == np.bool_ or not (np.issubdtype(depth.dtype, np.floating)
                                        or np.issubdtype(depth.dtype, np.integer)):
         raise InputError(f"{what}: depth of dtype {depth.dtype}; expected float or 16-bit integers")
-    if not (isinstance(depth_scale, (int, float)) and math.isfinite(depth_scale) and depth_scale > 0):
-        raise InputError(f"{what}: depth_scale={depth_scale!r}; expected a number > 0 (metres per stored unit)")
+    depth_scale = check_depth_scale(depth_scale, what)
     metres = depth.astype(np.float32) * np.float32(depth_scale)
     valid = np.isfinite(metres) & (metres > 0)
     if not valid.any():
@@ -389,7 +398,9 @@ class GraspDetector:
         info: the checkpoint's run description (`effgrasp.config.load_checkpoint`): ``data.modality``,
             ``data.output_size``, ``module`` (decoder settings), ``pixel_scale_m``.
         device: torch device for the network.
-        precision: a Lightning precision string; None: this hardware's default (`effgrasp.precision`).
+        precision: any Lightning precision name (`effgrasp.precision.canonical_precision`: ``*-mixed``
+            autocasts, ``*-true`` casts the net); None: this hardware's default. Another name is a
+            one-line `effgrasp.errors.ConfigError` here, not at the first frame.
         rescale: ``"auto"`` (resample to the training pixel scale when intrinsics, depth and the
             checkpoint's scale are known) or ``"off"``.
         crop_size: side of the centre crop in input pixels (wins over ``rescale``); None: see the module doc.
@@ -412,8 +423,9 @@ class GraspDetector:
         if runtime not in RUNTIMES:
             raise InputError(f"runtime={runtime!r}: expected one of {', '.join(RUNTIMES)}")
         self.device = torch.device(device)
-        fp32 = precision is None or str(precision) in ("32", "32-true")
-        if runtime == "onnxruntime" and (self.device.type != "cpu" or not fp32):
+        if precision is not None:
+            precision = canonical_precision(precision)  # ConfigError for a name Lightning does not know
+        if runtime == "onnxruntime" and (self.device.type != "cpu" or precision not in (None, "32-true")):
             raise InputError(f"runtime=onnxruntime runs fp32 on the CPU: got device={device}, "
                              f"precision={precision} (use runtime=torch for these)")
         self.info = dict(info)
@@ -429,7 +441,7 @@ class GraspDetector:
             self.session = onnx_session(net.eval(), MODALITY_CHANNELS[self.modality], self.output_size)
             self.session_outputs = list(OUTPUT_NAMES)
             precision = "32-true"
-        self.net = prepare_net(net.to(self.device).eval())
+        self.net = prepare_net(net.to(self.device).eval(), precision)
         self.pixel_scale_m = self.info.get("pixel_scale_m")
         self.precision = precision
         self.rescale = rescale

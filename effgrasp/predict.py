@@ -30,7 +30,8 @@ with a progress bar, one ``<stem>_grasps.json`` per image (the PNGs only with ``
   ``depth='scenes/*/*_perfect_depth.tiff'``). Outputs are named after the RGB file (the depth file without RGB).
 
 Depth: TIFF (float metres), NPY, or 16-bit PNG; ``depth_scale`` multiplies the stored values to give
-metres (0.001 for millimetres). Holes (NaN, 0) are inpainted for the network and ignored for the metric
+metres (0.001 for millimetres); a camera file's own ``depth_scale`` is used when ``depth_scale=`` is left at
+its default 1.0 (a different value on the command line is refused as a contradiction). Holes (NaN, 0) are inpainted for the network and ignored for the metric
 fields. Existing outputs are never overwritten (all are checked before any work) unless ``overwrite=true``.
 """
 
@@ -39,6 +40,7 @@ from __future__ import annotations
 import glob
 import json
 import logging
+import math
 import re
 import time
 from dataclasses import asdict
@@ -62,6 +64,7 @@ from effgrasp.detector import (
     Intrinsics,
     as_depth,
     as_rgb,
+    check_depth_scale,
     load_camera_file,
     parse_intrinsics,
 )
@@ -293,18 +296,37 @@ def write_outputs(out: Path, stem: str, detection: Detection, rgb: np.ndarray | 
 # ----------------------------------------------------------------------------------------------- config
 
 
-def camera_intrinsics(cfg: DictConfig) -> Intrinsics | None:
-    """The intrinsics of ``cfg.intrinsics`` (fx, fy, cx, cy / K / [fx, fy, cx, cy]) or ``cfg.camera`` (a file)."""
+def camera_settings(cfg: DictConfig) -> tuple[Intrinsics | None, float]:
+    """``(intrinsics or None, depth_scale)`` of a predict config.
+
+    Intrinsics: ``cfg.intrinsics`` (fx, fy, cx, cy / K / [fx, fy, cx, cy]) or ``cfg.camera`` (a file).
+    ``depth_scale``: the camera file's ``depth_scale`` when it has one, else ``cfg.depth_scale``. A
+    ``depth_scale=`` other than the default 1.0 that disagrees with the file's is refused (`InputError`
+    naming the file and both values): which one is meant cannot be told.
+    """
     value, camera = cfg.get("intrinsics"), cfg.get("camera")
+    given = float(cfg.get("depth_scale", 1.0))
     if value is not None and camera:
         raise InputError("give intrinsics= or camera=FILE, not both")
     if camera:
-        return load_camera_file(camera)[0]
+        intrinsics, record = load_camera_file(camera)
+        return intrinsics, file_depth_scale(record, str(camera), given)
     if value is None:
-        return None
+        return None, given
     if isinstance(value, (DictConfig, ListConfig)):
         value = OmegaConf.to_container(value, resolve=True)
-    return parse_intrinsics(value, "intrinsics")
+    return parse_intrinsics(value, "intrinsics"), given
+
+
+def file_depth_scale(record: dict, path: str, given: float) -> float:
+    """The depth scale of a camera file's ``record`` (see `camera_settings`); ``given``: ``cfg.depth_scale``."""
+    if record.get("depth_scale") is None:
+        return given
+    scale = check_depth_scale(record["depth_scale"], path)
+    if given != 1.0 and not math.isclose(given, scale, rel_tol=1e-9):
+        raise InputError(f"{path}: depth_scale: {scale:g} in the file but depth_scale={given:g} on the command "
+                         "line; drop one (the default 1.0 defers to the file)")
+    return scale
 
 
 def check_detector_config(cfg: DictConfig) -> None:
@@ -340,7 +362,7 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
     out = Path(cfg.out)
     stem = Path(cfg.rgb or cfg.depth or "image").stem
     check_out_files(out, stem, bool(cfg.get("overwrite", False)))
-    intrinsics = camera_intrinsics(cfg)
+    intrinsics, depth_scale = camera_settings(cfg)
     detector = build_detector(cfg)
     max_pixels = int(cfg.get("max_pixels", 50_000_000))
     rgb = depth = None
@@ -353,7 +375,7 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
     if cfg.get("rgb"):
         rgb = read_rgb_input(Path(cfg.rgb), max_pixels)
     if cfg.get("depth"):
-        depth = read_depth_input(Path(cfg.depth), float(cfg.get("depth_scale", 1.0)), max_pixels)
+        depth = read_depth_input(Path(cfg.depth), depth_scale, max_pixels)
     if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
         raise InputError(f"{cfg.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but {cfg.rgb} is "
                          f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
@@ -387,12 +409,11 @@ def predict_many(cfg: DictConfig) -> dict[str, Any]:
         raise InputError(f"{out / SUMMARY_NAME}: already exists; choose another out=DIR or pass overwrite=true")
     for stem in stems:
         check_out_files(out, stem, overwrite, images)
-    intrinsics = camera_intrinsics(cfg)
+    intrinsics, depth_scale = camera_settings(cfg)
     detector = build_detector(cfg)
     if intrinsics is not None and not cfg.get("depth"):
         raise InputError("intrinsics without depth: metric grasps need depth=DIR|GLOB (or drop intrinsics/camera)")
     max_pixels = int(cfg.get("max_pixels", 50_000_000))
-    depth_scale = float(cfg.get("depth_scale", 1.0))
     batch_size = int(cfg.get("batch_size", 8))
     k = int(cfg.get("k", 5))
     entries = []

@@ -144,7 +144,8 @@ def sweep(synthetic_root: Path, tmp_path_factory, request) -> dict:
     ckpt = write_checkpoint(tmp / "net.ckpt")
     scene = sorted((synthetic_root / "test").iterdir())[0]
     rgb = next(scene.glob("*_RGB.png"))
-    depth_m = tifffile.imread(next(scene.glob("*_perfect_depth.tiff")))
+    # whole millimetres, so that the uint16 mm PNG and the metres TIFF hold the same depths
+    depth_m = np.round(tifffile.imread(next(scene.glob("*_perfect_depth.tiff"))) * 1000) / 1000
     files = {
         "huge_png": huge_png(tmp / "huge.png"),
         "huge_npy": huge_npy(tmp / "huge.npy"),

@@ -23,6 +23,7 @@ from effgrasp.detector import (
     Grasp,
     GraspDetector,
     Intrinsics,
+    as_depth,
     back_project,
     metric_grasp,
     parse_intrinsics,
@@ -343,3 +344,13 @@ def test_onnxruntime_detector_gives_the_torch_grasps(setup):
             assert (a.cx, a.cy) == pytest.approx((b.cx, b.cy), abs=1e-6)
             assert a.score == pytest.approx(b.score, abs=1e-4)
             assert a.position_m == pytest.approx(b.position_m, abs=1e-6)
+
+
+def test_depth_scale_takes_any_real_number_and_refuses_booleans():
+    """numpy scalars are numbers (a camera file or a driver hands them out); True is not a scale."""
+    depth_mm = np.full((8, 8), 600, np.uint16)
+    for scale in (0.001, np.float32(0.001), np.float64(0.001), np.int64(1) / 1000):
+        assert float(np.median(as_depth(depth_mm, scale))) == pytest.approx(0.6, rel=1e-6)
+    metres = np.full((8, 8), 0.6, np.float32)
+    for bad in (True, np.bool_(True), "0.001", 0, -1.0, float("nan"), float("inf"), None):
+        assert "depth_scale=" in one_line_error(lambda bad=bad: as_depth(metres, bad))

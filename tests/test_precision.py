@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 import lightning as L
@@ -14,7 +15,10 @@ from hypothesis import strategies as st
 from torch.utils.data import DataLoader
 
 from effgrasp import precision as policy
+from effgrasp.checks import check_train_config
 from effgrasp.data.datamodule import collate_grasps
+from effgrasp.detector import GraspDetector
+from effgrasp.errors import ConfigError
 from effgrasp.models.baselines import GGCNN2
 from effgrasp.module import GraspModule, selection_score
 
@@ -57,30 +61,95 @@ def test_choice_is_logged_once(fresh_policy, caplog):
 
 def test_bf16_detection_matches_the_cpu_flags():
     """torch's detection agrees with /proc/cpuinfo (AVX512-BF16 or AMX-BF16 flags)."""
+    assert policy.cpu_has_bf16_matmul() == cpuinfo_has_bf16_matmul()
+
+
+def cpuinfo_has_bf16_matmul() -> bool:
+    """The oracle of the CPU rule: /proc/cpuinfo lists AVX512-BF16 or AMX-BF16 (skip where there is none)."""
     try:
         flags = next(line for line in open("/proc/cpuinfo") if line.startswith("flags")).split()
     except (OSError, StopIteration):
         pytest.skip("no /proc/cpuinfo flags on this machine")
-    assert policy.cpu_has_bf16_matmul() == ("avx512_bf16" in flags or "amx_bf16" in flags)
+    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
-def test_trainer_configs_resolve_to_the_policy_and_overrides_win():
-    cpu = compose_config("train", ["data=synthetic"])
-    assert cpu.trainer.precision == policy.default_precision("cpu")
+def cuda_has_bf16() -> bool:
+    """The oracle of the GPU rule: a visible GPU of compute capability 8.0 or newer (Ampere on) has bf16."""
+    return torch.cuda.is_available() and torch.cuda.get_device_capability(0) >= (8, 0)
+
+
+def test_trainer_configs_resolve_to_the_hardware_and_overrides_win():
+    """The configs' ``${precision:...}`` give what the hardware calls for — read from /proc/cpuinfo and the
+    GPU's compute capability, not from the policy function — and a command-line value replaces them."""
+    policy.default_precision.cache_clear()
+    cpu_expected = "bf16-mixed" if cpuinfo_has_bf16_matmul() else "32-true"
+    assert compose_config("train", ["data=synthetic"]).trainer.precision == cpu_expected
+    assert compose_config("eval", ["ckpt_path=x"]).trainer.precision == cpu_expected
     assert compose_config("train", ["data=synthetic", "trainer.precision=32"]).trainer.precision == 32
     assert compose_config("train", ["data=synthetic", "trainer.precision=bf16-mixed"]).trainer.precision == "bf16-mixed"
-    assert compose_config("eval", ["ckpt_path=x"]).trainer.precision == policy.default_precision("cpu")
-    gpu = compose_config("train", ["data=synthetic", "trainer=gpu"])
-    assert gpu.trainer.precision in ("bf16-mixed", "16-mixed")
-    ddp = compose_config("train", ["data=synthetic", "trainer=ddp"])
-    assert ddp.trainer.precision == policy.default_precision("auto")
+    gpu_expected = "bf16-mixed" if cuda_has_bf16() else "16-mixed"
+    assert compose_config("train", ["data=synthetic", "trainer=gpu"]).trainer.precision == gpu_expected
+    ddp_expected = gpu_expected if torch.cuda.is_available() else cpu_expected
+    assert compose_config("train", ["data=synthetic", "trainer=ddp"]).trainer.precision == ddp_expected
+    policy.default_precision.cache_clear()
+
+
+LIGHTNING_NAMES = ["bf16-mixed", "16-mixed", "32-true", "bf16-true", "16-true", "64-true", "bf16", "16", "32", "64",
+                   16, 32, 64]
+# tolerance of the maps against the fp32 eager net, by the precision the convolutions run in
+ATOL = {"bf16": 6e-2, "16-": 1e-2, "32": 1e-5, "64": 1e-5}
+
+
+@pytest.mark.parametrize("name", LIGHTNING_NAMES, ids=str)
+def test_every_lightning_precision_runs_outside_lightning(name):
+    """Lightning's own names (its aliases mapped as Lightning maps them) run through `run_net` and give fp32
+    maps close to the fp32 eager net's."""
+    from lightning.fabric.connector import _convert_precision_to_unified_args
+
+    assert policy.canonical_precision(name) == _convert_precision_to_unified_args(name)
+    torch.manual_seed(0)
+    net = GGCNN2(in_channels=4).eval()
+    x = torch.randn(2, 4, 32, 32)
+    with torch.no_grad():
+        reference = net(x)
+        maps = policy.run_net(policy.prepare_net(copy.deepcopy(net), name), x, name)
+    atol = next(value for key, value in ATOL.items() if policy.canonical_precision(name).startswith(key))
+    for key, value in maps.items():
+        assert value.dtype == torch.float32, key
+        assert torch.allclose(value, reference[key].float(), atol=atol), (key, (value - reference[key]).abs().max())
+
+
+@pytest.mark.parametrize("name", ["fp32", "bf16-trve", "half", "transformer-engine"])
+def test_unknown_precision_is_a_one_line_config_error(name):
+    with pytest.raises(ConfigError, match=f"precision='{name}': expected one of") as caught:
+        policy.canonical_precision(name)
+    assert "\n" not in str(caught.value)
+    net = GGCNN2(in_channels=1).eval()
+    with pytest.raises(ConfigError, match=f"precision='{name}'"):
+        GraspDetector(net, {"data": {"modality": "d", "output_size": 32}}, precision=name)
+    with pytest.raises(ConfigError, match=f"precision='{name}'"):
+        policy.run_net(net, torch.zeros(1, 1, 32, 32), name)
+
+
+def test_true_precision_needs_a_net_prepared_for_it():
+    net = policy.prepare_net(GGCNN2(in_channels=1).eval())
+    with pytest.raises(ConfigError, match="parameters are torch.float32, not torch.bfloat16"):
+        policy.run_net(net, torch.zeros(1, 1, 32, 32), "bf16-true")
+
+
+def test_train_config_checks_the_trainer_precision(tmp_path):
+    """Every Lightning name passes (transformer-engine too: Lightning trains with it); a typo is one line."""
+    for name in ("bf16-true", "16", "transformer-engine"):
+        check_train_config(compose_config("train", ["data=synthetic", f"trainer.precision={name}"], tmp_path))
+    with pytest.raises(ConfigError, match="trainer.precision='fp32' \\(str\\): expected one of bf16-mixed"):
+        check_train_config(compose_config("train", ["data=synthetic", "trainer.precision=fp32"], tmp_path))
 
 
 def test_autocast_dtypes():
     assert policy.autocast_dtype("bf16-mixed") is torch.bfloat16
     assert policy.autocast_dtype("16-mixed") is torch.float16
     assert policy.autocast_dtype(32) is None and policy.autocast_dtype("32-true") is None
-    with pytest.raises(ValueError, match="precision 'fp8'"):
+    with pytest.raises(ConfigError, match="precision='fp8'"):
         policy.autocast_dtype("fp8")
 
 
@@ -212,7 +281,7 @@ def test_demo_sized_runs_agree_in_fp32_and_bf16(tmp_path):
         run_dir = tmp_path / precision
         done = subprocess.run(
             [sys.executable, "-m", "effgrasp.demo", f"data_dir={tmp_path / 'scenes'}", f"hydra.run.dir={run_dir}",
-             "max_time=00:03:00:00", f"train_overrides=[trainer.precision={precision}]"],
+             "max_time=00:03:00:00", f"train_overrides=['trainer.precision={precision}']"],
             capture_output=True, text=True, timeout=4 * 3600)
         assert done.returncode == 0, done.stderr[-3000:]
         results[precision] = json.loads((run_dir / "metrics.json").read_text())["test"]["acc"]
