@@ -16,7 +16,9 @@ also gets ``position_m`` (camera frame, OpenCV: x right, y down, z forward; metr
 Folders and globs (``rgb`` and/or ``depth`` a directory — its files, not recursive — or a glob pattern
 with ``*``, ``?``, ``[`` or ``**``, quoted for the shell): images are processed in batches of ``batch_size``
 with a progress bar, one ``<stem>_grasps.json`` per image (the PNGs only with ``save_images=true``) plus
-``predict_summary.json`` (images, seconds, images/s, one line per image). Pairing rule:
+``predict_summary.json`` (images, seconds, images/s, one line per image, and under ``failed`` each frame that
+could not be used, with its files and a one-line reason: the other frames go on). A frame whose JSON is
+already in ``out`` is not predicted again, so a rerun resumes. Pairing rule:
 
 - RGB files: ``.png``/``.jpg``/``.jpeg``; depth files: ``.tiff``/``.tif``/``.npy``, or a ``.png`` whose
   name ends in a depth tag. When ``rgb`` and ``depth`` name the same folder or pattern, a file's role comes
@@ -31,8 +33,10 @@ with a progress bar, one ``<stem>_grasps.json`` per image (the PNGs only with ``
 
 Depth: TIFF (float metres), NPY, or 16-bit PNG; ``depth_scale`` multiplies the stored values to give
 metres (0.001 for millimetres); a camera file's own ``depth_scale`` is used when ``depth_scale=`` is left at
-its default 1.0 (a different value on the command line is refused as a contradiction). Holes (NaN, 0) are inpainted for the network and ignored for the metric
-fields. Existing outputs are never overwritten (all are checked before any work) unless ``overwrite=true``.
+its default 1.0 (a different value on the command line is refused as a contradiction). Holes (NaN, 0) are
+inpainted for the network and ignored for the metric fields. One image: existing outputs are never
+overwritten (checked before any work) unless ``overwrite=true``; folders: see above (``overwrite=true``
+predicts every frame again).
 """
 
 from __future__ import annotations
@@ -183,6 +187,18 @@ def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndar
     return as_depth(depth, depth_scale, str(path))
 
 
+def read_frame(rgb_path: Path | None, depth_path: Path | None, depth_scale: float, max_pixels: int
+               ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """One frame's ``(rgb (H, W, 3) uint8 or None, depth (H, W) float32 metres or None)``; `InputError`
+    for an unreadable file or an RGB and a depth image of different sizes."""
+    rgb = read_rgb_input(rgb_path, max_pixels) if rgb_path is not None else None
+    depth = read_depth_input(depth_path, depth_scale, max_pixels) if depth_path is not None else None
+    if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
+        raise InputError(f"{depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but {rgb_path} is "
+                         f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
+    return rgb, depth
+
+
 # ----------------------------------------------------------------------------------------------- pairing
 
 
@@ -289,8 +305,29 @@ def write_outputs(out: Path, stem: str, detection: Detection, rgb: np.ndarray | 
         cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))
         save_maps(out / f"{stem}_maps.png", detection.maps, max_width_px)
     path = out / f"{stem}_grasps.json"
-    path.write_text(json.dumps(records, indent=2) + "\n")
+    partial = path.with_name(path.name + ".partial")  # written whole, then renamed: a killed run leaves no
+    partial.write_text(json.dumps(records, indent=2) + "\n")  # half JSON that a rerun would take as done
+    partial.replace(path)
     return path
+
+
+def frame_entry(rgb_path: Path | None, depth_path: Path | None, json_path: Path, records: list[dict],
+                resumed: bool = False) -> dict[str, Any]:
+    """The summary's line of one predicted frame: its files, how many grasps, the best one."""
+    return {"rgb": str(rgb_path) if rgb_path else None, "depth": str(depth_path) if depth_path else None,
+            "json": str(json_path), "n_grasps": len(records), "best": records[0] if records else None,
+            "resumed": resumed}
+
+
+def finished_entry(out: Path, stem: str, rgb_path: Path | None, depth_path: Path | None) -> dict[str, Any] | None:
+    """The `frame_entry` of a frame an earlier run predicted (its ``<stem>_grasps.json`` holds a grasp list),
+    else None."""
+    path = out / f"{stem}_grasps.json"
+    try:
+        records = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return frame_entry(rgb_path, depth_path, path, records, resumed=True) if isinstance(records, list) else None
 
 
 # ----------------------------------------------------------------------------------------------- config
@@ -337,6 +374,17 @@ def check_detector_config(cfg: DictConfig) -> None:
     _check(cfg, "", "runtime", lambda v: v in RUNTIMES, " or ".join(RUNTIMES))
 
 
+def check_inputs_for(detector: GraspDetector, cfg: DictConfig, intrinsics: Intrinsics | None, form: str) -> None:
+    """Refuse, before any image is read, inputs that the checkpoint's modality (or the camera) lacks;
+    ``form`` names what the command line should give (``FILE``, ``DIR|GLOB``)."""
+    if detector.needs_rgb and not cfg.get("rgb"):
+        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass rgb={form}")
+    if detector.needs_depth and not cfg.get("depth"):
+        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass depth={form}")
+    if intrinsics is not None and not cfg.get("depth"):
+        raise InputError(f"intrinsics without depth: metric grasps need depth={form} (or drop intrinsics/camera)")
+
+
 def build_detector(cfg: DictConfig) -> GraspDetector:
     """The `GraspDetector` of ``cfg.ckpt_path`` with the config's precision, rescale, crop and threshold."""
     rescale = cfg.get("rescale", "auto")
@@ -365,20 +413,9 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
     intrinsics, depth_scale = camera_settings(cfg)
     detector = build_detector(cfg)
     max_pixels = int(cfg.get("max_pixels", 50_000_000))
-    rgb = depth = None
-    if detector.needs_rgb and not cfg.get("rgb"):
-        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass rgb=FILE")
-    if detector.needs_depth and not cfg.get("depth"):
-        raise InputError(f"this checkpoint takes modality {detector.modality!r}: pass depth=FILE")
-    if intrinsics is not None and not cfg.get("depth"):
-        raise InputError("intrinsics without depth: metric grasps need depth=FILE (or drop intrinsics/camera)")
-    if cfg.get("rgb"):
-        rgb = read_rgb_input(Path(cfg.rgb), max_pixels)
-    if cfg.get("depth"):
-        depth = read_depth_input(Path(cfg.depth), depth_scale, max_pixels)
-    if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
-        raise InputError(f"{cfg.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but {cfg.rgb} is "
-                         f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
+    check_inputs_for(detector, cfg, intrinsics, "FILE")
+    rgb, depth = read_frame(Path(cfg.rgb) if cfg.get("rgb") else None, Path(cfg.depth) if cfg.get("depth") else None,
+                            depth_scale, max_pixels)
     detection = detector.infer_batch([rgb], [depth], k=int(cfg.get("k", 5)), intrinsics=intrinsics,
                                      names=[str(cfg.depth or cfg.rgb)], depth_in_metres=True)[0]
     records = [grasp.to_record() for grasp in detection.grasps]
@@ -391,9 +428,15 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
 def predict_many(cfg: DictConfig) -> dict[str, Any]:
     """Folder / glob mode (see the module doc): batches, a progress bar, one JSON per image and a summary.
 
-    Returns the summary written to ``out/predict_summary.json``: ``images``, ``seconds``, ``images_per_s``
-    (reading, the network, decoding and writing included), ``checkpoint``, ``rescale``, ``intrinsics`` and
-    ``files`` (one entry per image: ``rgb``, ``depth``, ``json``, ``n_grasps``, ``best``).
+    A frame that cannot be used (an unreadable file, sizes that differ, a depth the detector refuses) is
+    listed under ``failed`` and the others go on. A frame whose ``<stem>_grasps.json`` is already in ``out``
+    is not predicted again (``overwrite=true`` does): a rerun after an interruption or a failure resumes.
+
+    Returns the summary written to ``out/predict_summary.json``: ``images`` (predicted by this run),
+    ``resumed`` (taken from earlier JSONs), ``seconds``, ``images_per_s`` (this run's frames; reading, the
+    network, decoding and writing included), ``checkpoint``, ``rescale``, ``intrinsics``, ``files`` (one
+    entry per frame with a JSON, in pairing order: ``rgb``, ``depth``, ``json``, ``n_grasps``, ``best``,
+    ``resumed``) and ``failed`` (``rgb``, ``depth``, ``error``: the one-line reason).
     """
     from tqdm import tqdm
 
@@ -405,50 +448,81 @@ def predict_many(cfg: DictConfig) -> dict[str, Any]:
     repeated = sorted({stem for stem in stems if stems.count(stem) > 1})
     if repeated:
         raise InputError(f"{repeated[0]}: several input images share this name; their outputs would collide")
-    if (out / SUMMARY_NAME).exists() and not overwrite:
-        raise InputError(f"{out / SUMMARY_NAME}: already exists; choose another out=DIR or pass overwrite=true")
-    for stem in stems:
-        check_out_files(out, stem, overwrite, images)
+    entries = {} if overwrite else {stem: entry for stem, r, d in pairs
+                                    if (entry := finished_entry(out, stem, r, d)) is not None}
+    todo = [pair for pair in pairs if pair[0] not in entries]
     intrinsics, depth_scale = camera_settings(cfg)
     detector = build_detector(cfg)
-    if intrinsics is not None and not cfg.get("depth"):
-        raise InputError("intrinsics without depth: metric grasps need depth=DIR|GLOB (or drop intrinsics/camera)")
+    check_inputs_for(detector, cfg, intrinsics, "DIR|GLOB")
     max_pixels = int(cfg.get("max_pixels", 50_000_000))
     batch_size = int(cfg.get("batch_size", 8))
     k = int(cfg.get("k", 5))
-    entries = []
+    failed: list[dict[str, Any]] = []
     started = time.perf_counter()
-    progress = tqdm(total=len(pairs), unit="img", desc="predict", disable=not cfg.get("progress", True))
-    for first in range(0, len(pairs), batch_size):
-        chunk = pairs[first:first + batch_size]
-        rgbs = [read_rgb_input(path, max_pixels) if path is not None else None for _, path, _ in chunk]
-        depths = [read_depth_input(path, depth_scale, max_pixels) if path is not None else None
-                  for _, _, path in chunk]
-        for (_, rgb_path, depth_path), rgb, depth in zip(chunk, rgbs, depths, strict=True):
-            if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape[:2]:
-                raise InputError(f"{depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but {rgb_path} is "
-                                 f"{rgb.shape[1]}x{rgb.shape[0]}; give registered images of one size")
-        names = [str(d or r) for _, r, d in chunk]
-        detections = detector.infer_batch(rgbs, depths, k=k, intrinsics=intrinsics, names=names,
-                                          depth_in_metres=True)
-        for (stem, rgb_path, depth_path), rgb, depth, detection in zip(chunk, rgbs, depths, detections, strict=True):
+    progress = tqdm(total=len(todo), unit="img", desc="predict", disable=not cfg.get("progress", True))
+    for first in range(0, len(todo), batch_size):
+        chunk = todo[first:first + batch_size]
+        frames = {}
+        for stem, rgb_path, depth_path in chunk:
+            try:
+                frames[stem] = read_frame(rgb_path, depth_path, depth_scale, max_pixels)
+            except InputError as err:
+                failed.append(frame_failure(rgb_path, depth_path, err))
+        readable = [pair for pair in chunk if pair[0] in frames]
+        arrays = [frames[stem] for stem, _, _ in readable]
+        found = detect_each(detector, arrays, [str(d or r) for _, r, d in readable], k, intrinsics)
+        for (stem, rgb_path, depth_path), (rgb, depth), detection in zip(readable, arrays, found, strict=True):
+            if isinstance(detection, InputError):
+                failed.append(frame_failure(rgb_path, depth_path, detection))
+                continue
             records = [grasp.to_record() for grasp in detection.grasps]
             path = write_outputs(out, stem, detection, rgb, depth, records, detector.max_width_px, images)
-            entries.append({"rgb": str(rgb_path) if rgb_path else None, "depth": str(depth_path) if depth_path else None,
-                            "json": str(path), "n_grasps": len(records), "best": records[0] if records else None})
+            entries[stem] = frame_entry(rgb_path, depth_path, path, records)
         progress.update(len(chunk))
     progress.close()
     seconds = time.perf_counter() - started
-    summary = {"checkpoint": str(cfg.ckpt_path), "images": len(entries), "seconds": round(seconds, 3),
-               "images_per_s": round(len(entries) / seconds, 3) if seconds > 0 else None,
+    done = len(todo) - len(failed)
+    summary = {"checkpoint": str(cfg.ckpt_path), "images": done, "resumed": len(pairs) - len(todo),
+               "seconds": round(seconds, 3), "images_per_s": round(done / seconds, 3) if seconds > 0 and done else None,
                "batch_size": batch_size, "rescale": detector.rescale,
                "intrinsics": None if intrinsics is None else asdict(intrinsics),
-               "files": entries}
+               "files": [entries[stem] for stem in stems if stem in entries], "failed": failed}
     out.mkdir(parents=True, exist_ok=True)
     (out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"effgrasp-predict: {len(entries)} images in {seconds:.2f} s ({summary['images_per_s']} images/s); "
-          f"grasps in {out}, summary {out / SUMMARY_NAME}")
+    print(f"effgrasp-predict: {done} images in {seconds:.2f} s ({summary['images_per_s']} images/s), "
+          f"{summary['resumed']} already done, {len(failed)} failed; grasps in {out}, summary {out / SUMMARY_NAME}")
     return summary
+
+
+def frame_failure(rgb_path: Path | None, depth_path: Path | None, err: Exception) -> dict[str, Any]:
+    """The summary's line of a frame that could not be predicted (and a warning on the log)."""
+    log.warning("skipped: %s", err)
+    return {"rgb": str(rgb_path) if rgb_path else None, "depth": str(depth_path) if depth_path else None,
+            "error": str(err).splitlines()[0] if str(err) else type(err).__name__}
+
+
+def detect_each(detector: GraspDetector, frames: list[tuple[np.ndarray | None, np.ndarray | None]],
+                names: list[str], k: int, intrinsics: Intrinsics | None) -> list[Detection | InputError]:
+    """One `Detection` per frame (one forward pass), or, where a frame is refused, its `InputError`.
+
+    The batch runs whole; only when the detector refuses it are the frames run one by one, so that one
+    bad frame costs the others nothing but a second pass.
+    """
+    if not frames:
+        return []
+    rgbs, depths = [rgb for rgb, _ in frames], [depth for _, depth in frames]
+    try:
+        return detector.infer_batch(rgbs, depths, k=k, intrinsics=intrinsics, names=names, depth_in_metres=True)
+    except InputError:
+        if len(frames) == 1:
+            raise
+    found: list[Detection | InputError] = []
+    for frame, name in zip(frames, names, strict=True):
+        try:
+            found.extend(detect_each(detector, [frame], [name], k, intrinsics))
+        except InputError as err:
+            found.append(err)
+    return found
 
 
 @hydra.main(config_path=CONF_DIR, config_name="predict", version_base="1.3")

@@ -1,5 +1,5 @@
 """`effgrasp-predict` on folders and globs: the pairing rule, batches, one JSON per image + a summary,
-metric fields with a camera file, and no overwriting. The checkpoint comes from a tiny training run."""
+metric fields with a camera file, bad frames listed while the rest go on, and a rerun that resumes. The checkpoint comes from a tiny training run."""
 
 from __future__ import annotations
 
@@ -70,11 +70,13 @@ def test_folder_of_scenes_with_camera_file(setup, tmp_path):
         assert {"position_m", "yaw_deg", "opening_m", "jaw_m", "approach"} <= set(records[0])
         assert 0.5 < records[0]["position_m"][2] < 0.62  # the table is 0.6 m below the camera
     assert not list(out.glob("*.png"))  # PNGs only with save_images=true in folder mode
-    # a second run into the same folder refuses before any work and leaves the results alone
-    before = (out / "predict_summary.json").read_bytes()
-    with pytest.raises(InputError, match="predict_summary.json: already exists"):
-        run(setup, tmp_path, f"rgb={root}/*/*_RGB.png", f"depth={root}/*/*_perfect_depth.tiff", f"out={out}")
-    assert (out / "predict_summary.json").read_bytes() == before
+    # a second run into the same folder resumes: every frame has its JSON, so none is predicted again
+    before = {path: path.read_bytes() for path in out.glob("*_grasps.json")}
+    again = run(setup, tmp_path, f"rgb={root}/*/*_RGB.png", f"depth={root}/*/*_perfect_depth.tiff",
+                f"camera={tmp_path / 'camera.yaml'}", f"out={out}")
+    assert again["images"] == 0 and again["resumed"] == len(setup["scenes"]) and again["failed"] == []
+    assert [entry["best"] for entry in again["files"]] == [entry["best"] for entry in summary["files"]]
+    assert {path: path.read_bytes() for path in out.glob("*_grasps.json")} == before
 
 
 def test_folder_matches_single_image_mode(setup, tmp_path):
@@ -100,3 +102,64 @@ def test_folder_matches_single_image_mode(setup, tmp_path):
     with pytest.raises(InputError, match="f8_rgb.png: no depth file pairs with it"):
         run(setup, tmp_path, f"rgb={folder}", f"depth={folder}", f"out={tmp_path / 'x'}", "depth_scale=0.001")
     assert not (tmp_path / "x").exists()
+
+
+def driver_folder(setup, folder: Path, count: int) -> Path:
+    """``count`` scenes as a driver writes them: ``f<i>_rgb.png`` and uint16 millimetre ``f<i>_depth.png``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, directory in enumerate(setup["scenes"][:count]):
+        rgb, depth, _, _ = scene_arrays(directory)
+        cv2.imwrite(str(folder / f"f{index}_rgb.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(folder / f"f{index}_depth.png"), np.round(depth * 1000).astype(np.uint16))
+    return folder
+
+
+def test_bad_frames_are_listed_and_the_rest_go_on_and_a_rerun_resumes(setup, tmp_path):
+    """Two good pairs, a corrupt RGB PNG (in the second batch: after JSONs were written) and a depth of another
+    size: the good frames get their JSON, the summary lists each bad frame with its file and a one-line
+    reason; once the frames are mended a rerun predicts only them and leaves the earlier JSONs alone."""
+    folder = driver_folder(setup, tmp_path / "frames", 4)
+    good_rgb = (folder / "f2_rgb.png").read_bytes()
+    (folder / "f2_rgb.png").write_bytes(b"\x89PNG\r\n\x1a\n not really a PNG")
+    good_depth = (folder / "f3_depth.png").read_bytes()
+    cv2.imwrite(str(folder / "f3_depth.png"), np.full((100, 128), 600, np.uint16))
+    out = tmp_path / "out"
+    args = [f"rgb={folder}", f"depth={folder}", "depth_scale=0.001", "batch_size=2", f"out={out}"]
+    summary = run(setup, tmp_path, *args)
+    assert summary["images"] == 2 and summary["resumed"] == 0
+    assert [Path(entry["json"]).name for entry in summary["files"]] == ["f0_rgb_grasps.json", "f1_rgb_grasps.json"]
+    assert [(Path(f["rgb"]).name, Path(f["depth"]).name) for f in summary["failed"]] == [
+        ("f2_rgb.png", "f2_depth.png"), ("f3_rgb.png", "f3_depth.png")]
+    reasons = [f["error"] for f in summary["failed"]]
+    assert reasons[0].endswith("f2_rgb.png: not a readable PNG/JPEG image")
+    assert "f3_depth.png: depth is 128x100 but" in reasons[1] and all("\n" not in r for r in reasons)
+    assert json.loads((out / "predict_summary.json").read_text()) == summary
+    assert sorted(p.name for p in out.glob("*_grasps.json")) == ["f0_rgb_grasps.json", "f1_rgb_grasps.json"]
+    # mend the frames and run again: only f2 and f3 are predicted; f0 / f1 are taken from their JSONs
+    (folder / "f2_rgb.png").write_bytes(good_rgb)
+    (folder / "f3_depth.png").write_bytes(good_depth)
+    earlier = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.glob("*_grasps.json")}
+    again = run(setup, tmp_path, *args)
+    assert again["images"] == 2 and again["resumed"] == 2 and again["failed"] == []
+    assert [Path(entry["json"]).name for entry in again["files"]] == [f"f{i}_rgb_grasps.json" for i in range(4)]
+    for name, (content, mtime) in earlier.items():
+        assert ((out / name).read_bytes(), (out / name).stat().st_mtime_ns) == (content, mtime)
+    resumed = {Path(e["json"]).name: e for e in again["files"]}["f0_rgb_grasps.json"]
+    assert resumed["best"] == summary["files"][0]["best"] and resumed["n_grasps"] == summary["files"][0]["n_grasps"]
+    # overwrite=true predicts everything again
+    assert run(setup, tmp_path, *args, "overwrite=true")["images"] == 4
+
+
+def test_a_frame_the_detector_refuses_costs_the_batch_nothing(setup):
+    """Frames that read well but that the detector refuses (here sizes that differ) are isolated: the others
+    of the batch get the detections they get alone."""
+    from effgrasp.detector import GraspDetector
+    from effgrasp.predict import detect_each
+
+    detector = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10)
+    rgb, depth, _, _ = scene_arrays(setup["scenes"][0])
+    found = detect_each(detector, [(rgb, depth), (rgb, depth[:, :100]), (rgb, depth)], ["a", "b", "c"], 2, None)
+    assert isinstance(found[1], InputError) and "b: depth is 100x128 but rgb is 128x128" in str(found[1])
+    alone = detector.infer_batch([rgb], [depth], k=2)[0].grasps
+    for detection in (found[0], found[2]):
+        assert [(g.cx, g.cy) for g in detection.grasps] == [(g.cx, g.cy) for g in alone]
