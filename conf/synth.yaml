@@ -33,7 +33,7 @@ camera_height: 0.6
 view_width: 0.4
 progress: true
 # Domain randomisation: off keeps the fixed top-down camera above (the same bytes as before it existed).
-# On, every scene draws camera (scale, FOV, tilt, principal point), table (height, tilt), objects (count,
+# On, every scene draws camera (scale, FOV, tilt 0-50°, principal point), table (height, tilt, finite with floor and background), objects (count,
 # size, clutter), lighting/colours/textures and a depth-sensor model from the ranges below (each [low, high];
 # fields of effgrasp.synth.randomize.Randomization, whose docstring gives the units), and stores every drawn value
 # in scene.json under "randomization". Sizes in pixels are at res=300 and scale with res.
@@ -41,10 +41,16 @@ randomize: false
 randomization:
   px_per_m: [200.0, 1700.0]
   fov_deg: [40.0, 70.0]
-  tilt_deg: [0.0, 5.0]
+  tilt_deg: [0.0, 50.0]
   principal_px: [-6.0, 6.0]
   table_height: [-0.05, 0.05]
   table_tilt_deg: [0.0, 2.0]
+  table_finite: 0.7          # probability of a finite table (edges, floor, background) instead of the endless plane
+  table_size: [0.3, 1.4]
+  floor_drop: [0.3, 1.5]
+  wall: 0.5                 # probability of a wall beyond the far edge
+  wall_gap: [0.0, 0.8]
+  floor_clutter: [0, 4]
   objects: [1, 2]
   extent: [0.03, 0.15]
   distractors: [0, 3]
@@ -56,6 +62,10 @@ randomization:
   edge_dilate_px: [0, 2]
   holes: [0, 20]
   hole_radius_px: [1.0, 4.0]
+  kinect: 0.5               # probability of the structured-light (Kinect v1) sensor instead of the stereo one
+  kinect_noise_scale: [0.7, 1.5]
+  flying: [0.2, 0.8]
+  range_depth: 0.4          # probability that the sensor depth is written as Euclidean range, not z
   table_rgb: [0.2, 0.95]
   table_texture: 0.5
   light_elevation_deg: [35.0, 90.0]

@@ -152,8 +152,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--data-dir", default="data/synthetic-randomized", help="where the scenes are kept")
-    parser.add_argument("--runs-dir", default="outputs/pretrain", help="where the training runs go")
-    parser.add_argument("--out", default="weights", help="where the checkpoints and the model card go")
+    parser.add_argument("--runs-dir", default="outputs/pretrain/runs",
+                        help="where the training runs go; a run found there is resumed (or reused when finished)")
+    parser.add_argument("--out", default="outputs/pretrain/weights",
+                        help="where the checkpoints and the model card go (copy a file to weights/ to ship it)")
     parser.add_argument("--weights-dtype", default="bfloat16", choices=["bfloat16", "float32"])
     parser.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
                         help="extra effgrasp-train override (repeatable), e.g. trainer=gpu")
@@ -172,11 +174,17 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
                                                       "objects": "train", "progress": False})
     generation_s += ensure_scenes(data_dir / "test", {"scenes": args.test_scenes, "res": args.res,
                                                       "seed": args.seed + 1, "objects": "test", "progress": False})
-    stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
     runs = []
     for modality in args.modalities:
-        run_dir = Path(args.runs_dir) / stamp / f"{args.model}-{modality}"
+        run_dir = Path(args.runs_dir) / f"{args.model}-{modality}"
         overrides = train_overrides(args, modality, run_dir)
+        if (run_dir / "metrics.json").is_file():
+            log.info("%s finished earlier: reusing it", run_dir)
+            runs.append(finished_run(args, modality, run_dir, out, command, overrides))
+            continue
+        if (run_dir / "checkpoints" / "last.ckpt").is_file():  # interrupted: resume (ckpt_path=last semantics)
+            log.info("resuming %s from its last checkpoint", run_dir)
+            overrides.append("ckpt_path=last")
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             metrics = train(compose(config_name="train", overrides=overrides))
         selected = Path(metrics["checkpoint"] or run_dir / "checkpoints" / "last.ckpt")
@@ -185,9 +193,37 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
         written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
         runs.append({"file": name, "metrics": metrics, "run_dir": str(run_dir), **written})
         log.info("wrote %s (%d bytes) from %s", out / name, written["bytes"], selected)
-    (out / "README.md").write_text(model_card(args, runs, generation_s, command))
-    write_json(Path(args.runs_dir) / stamp / "pretrain.json", {"runs": runs, "generation_s": generation_s})
+    write_card_block(out / "README.md", model_card(args, runs, generation_s, command))
+    write_json(Path(args.runs_dir) / "pretrain.json", {"runs": runs, "generation_s": generation_s})
     return runs
+
+
+def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Path, command: str,
+                 overrides: list[str]) -> dict[str, Any]:
+    """The weights-file record of a run that finished earlier (its ``metrics.json`` is there)."""
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    selected = Path(metrics.get("checkpoint") or run_dir / "checkpoints" / "last.ckpt")
+    name = f"{args.model}-{modality}.ckpt"
+    extra = {"command": command, "overrides": overrides, "metrics": metrics}
+    written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
+    return {"file": name, "metrics": metrics, "run_dir": str(run_dir), **written}
+
+
+CARD_BEGIN, CARD_END = "<!-- make pretrain: begin -->", "<!-- make pretrain: end -->"
+
+
+def write_card_block(path: Path, card: str) -> None:
+    """Write ``card`` into ``path`` between :data:`CARD_BEGIN` and :data:`CARD_END`, replacing only that
+    block (appended when the file has none): the hand-written rest of the file stays as it is."""
+    block = f"{CARD_BEGIN}\n{card.rstrip()}\n{CARD_END}\n"
+    text = path.read_text() if path.is_file() else ""
+    if CARD_BEGIN in text and CARD_END in text:
+        head, rest = text.split(CARD_BEGIN, 1)
+        text = head + block + rest.split(CARD_END, 1)[1].lstrip("\n")
+    else:
+        text = (text.rstrip() + "\n\n" if text.strip() else "") + block
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -20,7 +20,7 @@ import yaml
 from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import read_grasps
 from effgrasp.synth.randomize import Randomization, draw
-from effgrasp.synth.sensors import sensor_depth
+from effgrasp.synth.sensors import range_factor, sensor_depth
 from effgrasp.synth.world import Camera, Gripper, Table, add_object, connect, render, reset_world
 
 REPO = Path(__file__).resolve().parents[1]
@@ -108,9 +108,6 @@ def test_sensor_noise_only_on_valid_pixels_grows_with_distance_and_is_quantised(
     noisy = sensor_depth(np.full((50, 50), 1.5, np.float32), SENSOR, rng).astype(np.float64)
     step = SENSOR["quant_step2"] * 1.5 ** 2
     assert np.allclose(noisy / step, np.round(noisy / step), atol=1e-2)
-    # on generated scenes: holes are 0, everywhere else the sensor depth is the perfect one plus noise
-    holes = np.zeros((4, 4))
-    assert sensor_depth(holes.astype(np.float32) + 1.0, SENSOR, rng).shape == holes.shape
 
 
 def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
@@ -118,6 +115,10 @@ def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
         prefix = directory / f"0_{directory.name}_"
         perfect = tifffile.imread(f"{prefix}perfect_depth.tiff")
         stereo = tifffile.imread(f"{prefix}stereo_depth.tiff")
+        scene = json.loads((directory / "scene.json").read_text())
+        if scene["randomization"]["sensor"]["depth_as"] == "range":  # back to z through the camera's rays
+            camera = Camera.from_dict(scene["camera"])
+            stereo = stereo / range_factor(stereo.shape, camera.fx, camera.fy, camera.cx, camera.cy)
         valid = stereo > 0
         assert 0.0 < (~valid).mean() < 0.2 and np.isfinite(stereo).all()
         error = np.abs(stereo - perfect)[valid]
@@ -130,14 +131,22 @@ def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
 
 
 def test_reader_inpaints_the_sensor_depth(scenes: list[Path]) -> None:
+    """The reader's stereo depth has no hole left, and its filled holes read close to the perfect depth."""
     from effgrasp.data.jacquard import JacquardDataset
 
     root = scenes[0].parent
     stereo = JacquardDataset(root, output_size=RES, modality="d", depth="stereo", cache=None)
     perfect = JacquardDataset(root, output_size=RES, modality="d", depth="perfect", cache=None)
     assert len(stereo) == 3
-    a, b = stereo[0]["image"], perfect[0]["image"]
-    assert a.shape == b.shape and bool(a.isfinite().all()) and not bool((a == b).all())
+    for index, directory in enumerate(sorted(scenes)):
+        scene = json.loads((directory / "scene.json").read_text())
+        if scene["randomization"]["sensor"]["depth_as"] == "range":
+            continue  # range and z differ by design
+        holes = tifffile.imread(directory / f"0_{directory.name}_stereo_depth.tiff") == 0
+        filled, truth = stereo.read(index).depth, perfect.read(index).depth
+        assert holes.any() and (filled > 0).all() and np.isfinite(filled).all()
+        assert np.median(np.abs(filled - truth)[holes]) < 0.01
+        assert np.median(np.abs(filled - truth)[~holes]) < 0.005
 
 
 def test_camera_scale_changes_object_size_in_pixels(tmp_path: Path) -> None:
@@ -154,14 +163,31 @@ def test_camera_scale_changes_object_size_in_pixels(tmp_path: Path) -> None:
     assert openings[1] / openings[0] == pytest.approx(3.0, rel=0.25)
 
 
-def test_scale_range_covers_cornell_and_jacquard_openings() -> None:
-    """At 300², a 2.5-8.5 cm opening spans 6 px (Jacquard's 10th percentile) to beyond 53 px and Cornell's 25."""
-    low, high = Randomization().px_per_m
-    assert 0.025 * low <= 6 and 0.085 * high >= 100 and 0.025 * low <= 25 <= 0.085 * high
+def test_scale_range_covers_cornell_and_jacquard_openings(tmp_path: Path) -> None:
+    """At 300², scenes at the two ends of the drawn scale give openings from below Jacquard's 10th percentile
+    (6 px) to beyond its 90th (53 px), with Cornell's median (25 px) between, measured on the written labels."""
+    spans = []
+    for scale in Randomization().px_per_m:
+        ranges = replace(Randomization(), px_per_m=(scale, scale), tilt_deg=(0.0, 0.0), table_finite=0.0)
+        directories = generate_scenes(tmp_path / str(scale), 2, res=300, seed=5, randomize=True, progress=False,
+                                      randomization=ranges)
+        openings = np.concatenate([read_grasps(d / f"0_{d.name}_grasps.txt")[:, 3] for d in directories])
+        spans.append((float(openings.min()), float(openings.max())))
+    assert spans[0][0] <= 6 and spans[1][1] >= 53 and spans[0][0] <= 25 <= spans[1][1]
+
+
+def test_drawn_views_tables_and_sensors_cover_their_ranges() -> None:
     drawn = [draw(np.random.default_rng(i), Randomization(), 300) for i in range(200)]
     scales = np.array([d["camera"]["px_per_m"] for d in drawn])
     assert scales.min() < 250 and scales.max() > 1400
-    assert all(0.0 <= d["camera"]["tilt_deg"] <= 5.0 and d["table"]["tilt_deg"] <= 2.0 for d in drawn)
+    tilts = np.array([d["camera"]["tilt_deg"] for d in drawn])
+    assert tilts.min() >= 0.0 and tilts.max() <= 50.0 and (tilts > 40.0).any() and (tilts < 10.0).any()
+    assert all(d["table"]["tilt_deg"] <= 2.0 for d in drawn)
+    finite = [d["table"] for d in drawn if "size" in d["table"]]
+    assert 0.55 < len(finite) / len(drawn) < 0.85  # table_finite = 0.7
+    assert all(0.3 <= t["drop"] <= 1.5 for t in finite)
+    kinds = {d["sensor"]["kind"] for d in drawn} | {d["sensor"]["depth_as"] for d in drawn}
+    assert kinds == {"kinect", "stereo", "range", "z"}
 
 
 def test_labels_on_objects_and_fingers_free_under_tilt(tmp_path: Path) -> None:
@@ -234,3 +260,117 @@ def test_randomised_training_data_records_no_single_pixel_scale(scenes: list[Pat
     camera = json.loads((fixed / "scene.json").read_text())["camera"]
     expected = camera["eye"][2] / camera["fx"] * RES / 96
     assert data_pixel_scale({"root": str(fixed.parent), "output_size": 96}) == pytest.approx(expected)
+
+
+# ------------------------------------------------------------------ structured-light sensor, range, oblique views
+KINECT = {**SENSOR, "kind": "kinect", "edge_drop": 0.0, "holes": 0, "flying": 0.0, "kinect_noise_scale": 1.0,
+          "projector_side": 1}
+
+
+def test_projector_shadow_lies_beside_the_object_away_from_the_projector_with_the_geometric_width() -> None:
+    """A 10 cm tall box (z 0.9 m) on a table at 1.0 m, fx = 500 px, baseline 7.5 cm: the projector sees the
+    table again ``fx · b · (1/0.9 - 1/1.0)`` = 4.17 px beyond the box's edge on the side away from it."""
+    from effgrasp.synth.sensors import projector_shadow
+
+    depth = _step_depth()
+    for side, shadowed_cols, lit_cols in ((1, slice(36, 40), slice(80, 90)), (-1, slice(80, 84), slice(30, 40))):
+        shadow = projector_shadow(depth, 500.0, side)
+        rows = slice(45, 75)
+        assert shadow[rows, shadowed_cols].all()  # the 4 full columns of the 4.17 px shadow
+        assert not shadow[rows, lit_cols].any() and not shadow[40:80, 40:80].any()  # the box itself is lit
+        widths = shadow[rows].sum(axis=1)
+        assert set(widths) <= {4, 5}
+    assert not projector_shadow(np.full((20, 20), 0.8, np.float32), 500.0).any()
+
+
+def test_kinect_axial_noise_and_disparity_steps_follow_nguyen() -> None:
+    """σ_z = 1.2 mm + 1.9 mm (z - 0.4)² (Nguyen et al. 2012): 1.88 mm at 1 m, 4.86 mm at 2 m, then rounded to
+    the 1/8-pixel disparity grid z² / (8 · 580 · 0.075) (2.9 mm at 1 m, 11.5 mm at 2 m): a spread of
+    √(σ² + step²/12) while σ is above the step (1 m), and at most σ + step/2 beyond (2 m)."""
+    rng = np.random.default_rng(4)
+    spreads = []
+    for z, sigma in ((1.0, 0.001884), (2.0, 0.004864)):
+        noisy = sensor_depth(np.full((300, 300), z, np.float32), KINECT, rng, (500.0, 500.0, 149.5, 149.5))
+        step = z * z / (8 * 580 * 0.075)
+        spreads.append(float(np.std(noisy - z)))
+        assert spreads[-1] <= sigma + step / 2
+    assert spreads[0] == pytest.approx(math.sqrt(0.001884**2 + (1 / (8 * 580 * 0.075)) ** 2 / 12), rel=0.15)
+    assert spreads[1] > 2.5 * spreads[0]
+    step = 1.0 / (8 * 580 * 0.075)
+    noisy = sensor_depth(np.full((50, 50), 1.0, np.float32), KINECT, rng, (500.0, 500.0, 24.5, 24.5))
+    assert np.allclose(noisy / step, np.round(noisy / step), atol=0.05)
+
+
+def test_range_depth_is_the_length_of_the_back_projected_ray() -> None:
+    camera = Camera(width=64, height=48, fov_deg=60.0)
+    depth = np.full((48, 64), 0.7, np.float32)
+    sensor = {**KINECT, "kind": "stereo", "sigma0": 0.0, "sigma2": 0.0, "quant_step2": 1e-9, "depth_as": "range"}
+    written = sensor_depth(depth, sensor, np.random.default_rng(0), (camera.fx, camera.fy, camera.cx, camera.cy))
+    v, u = np.mgrid[0:48, 0:64]
+    points = camera.back_project(u, v, depth.astype(np.float64))  # world points; eye is the ray origin
+    expected = np.linalg.norm(points - np.asarray(camera.eye), axis=-1)
+    np.testing.assert_allclose(written, expected, rtol=1e-5)
+    assert written[24, 32] == pytest.approx(0.7, rel=1e-3) and written[0, 0] > 0.8
+
+
+def _table_plane_hits(camera: Camera, table: Table, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Each pixel's ray against the table plane (an independent ray-plane intersection): the z-distance of
+    the hit ``(H, W)`` and whether it falls on the finite table's top ``(H, W)``."""
+    v, u = np.mgrid[0:shape[0], 0:shape[1]]
+    eye = np.asarray(camera.eye)
+    rays = camera.back_project(u, v, np.ones(shape)) - eye  # camera-frame z = 1
+    normal = table.rotation[:, 2]
+    t = ((table.origin - eye) @ normal) / (rays @ normal)
+    local = (eye + rays * t[..., None] - table.origin) @ table.rotation
+    inside = (np.abs(local[..., 0] - table.offset[0]) <= table.size[0] / 2) & (
+        np.abs(local[..., 1] - table.offset[1]) <= table.size[1] / 2)
+    return t, inside & (t > 0)
+
+
+def test_oblique_finite_table_depth_edges_floor_and_labels(tmp_path: Path) -> None:
+    """45° views of a finite table over a floor: the perfect depth is the table plane's depth on the table, the
+    floor's beyond its edges; grasp centres lie on the objects, both fingers are free, and each label's opening
+    back-projected at the object is within the gripper's."""
+    ranges = replace(Randomization(), tilt_deg=(45.0, 45.0), table_finite=1.0, wall=0.0, floor_clutter=(0, 0),
+                     table_size=(0.3, 0.4), distractors=(0, 0), px_per_m=(500.0, 700.0))
+    directories = generate_scenes(tmp_path, 3, res=RES, seed=12, randomize=True, progress=False,
+                                  randomization=ranges)
+    edges_seen = 0
+    for directory in directories:
+        prefix = directory / f"0_{directory.name}_"
+        scene = json.loads((directory / "scene.json").read_text())
+        camera, table, gripper = (Camera.from_dict(scene["camera"]), Table.from_dict(scene["table"]),
+                                  Gripper.from_dict(scene["gripper"]))
+        assert table.finite and scene["randomization"]["camera"]["tilt_deg"] == 45.0
+        depth = tifffile.imread(f"{prefix}perfect_depth.tiff").astype(np.float64)
+        mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
+        near_objects = cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        plane_z, on_table = _table_plane_hits(camera, table, depth.shape)
+        border = cv2.dilate((on_table != cv2.erode(on_table.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool))
+                            .astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        table_px = on_table & ~near_objects & ~border
+        # (TinyRenderer interpolates depth across large triangles: within 1 % on the slab, 2 % on the floor)
+        assert (np.abs(depth - plane_z)[table_px] < 0.01 * plane_z[table_px]).mean() > 0.97
+        beyond = ~on_table & ~border & ~near_objects
+        if beyond.any():
+            edges_seen += 1
+            floor = Table(height=table.height - table.drop)
+            floor_z, _ = _table_plane_hits(camera, replace(floor, size=(1e6, 1e6)), depth.shape)
+            visible = beyond & (floor_z < camera.far - 0.1)
+            # the rest: the slab's front face, seen below the near edge
+            assert (np.abs(depth - floor_z)[visible] < 0.02 * floor_z[visible]).mean() > 0.9
+            # beyond the table's plane (the slab's 4 cm front face included)
+            assert (depth[visible] > plane_z[visible]).mean() > 0.99
+        grasps = read_grasps(f"{prefix}grasps.txt")
+        assert len(grasps)
+        col, row = np.clip(np.rint(grasps[:, :2]).astype(int), 0, RES - 1).T
+        near_mask = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        assert near_mask[row, col].mean() > 0.98  # within a pixel of the object (thin parts, seen at 45°)
+        direction = np.stack([np.cos(grasps[:, 2]), -np.sin(grasps[:, 2])], axis=1)
+        ends = [grasps[:, :2] + sign * direction * grasps[:, 3:4] / 2 for sign in (-1.0, 1.0)]
+        surface = depth[row, col]
+        world = [camera.back_project(e[:, 0], e[:, 1], surface) for e in ends]
+        opening = np.linalg.norm(world[0] - world[1], axis=1)
+        assert np.median(opening) <= gripper.max_opening + 2 * gripper.clearance
+        assert (opening <= 1.15 * (gripper.max_opening + 2 * gripper.clearance)).mean() > 0.95
+    assert edges_seen >= 1

@@ -21,14 +21,25 @@ world +y) renders RGB, depth (from the z-buffer) and the segmentation mask.  Obj
 ``k`` (``random_urdfs/kkk``) belongs to ``test`` when ``k % 5 == 0`` and to ``train`` otherwise; an object
 that fails to load, falls out of view or yields no grasp is skipped (the scene is redrawn).
 
-Domain randomisation (``randomize=True``, :mod:`effgrasp.synth.randomize`): each attempt draws the camera (scale,
-FOV, tilt ≤ 5°, principal point), the table (height, tilt ≤ 2°), 1-2 objects (up to 3 distractor plates) kept apart plus flat distractor
-plates, table colour / texture, lighting and the camera's colour response, and writes the sensor depth beside
-the perfect one.  Labels stay exact under tilt: the height map is built in the table's frame from 3-D
-back-projected pixels and the grasps are projected back through the camera (:func:`label_grid`,
-:func:`ortho_to_image`).  Off, the output is byte-identical to the fixed top-down generator.
+Domain randomisation (``randomize=True``, :mod:`effgrasp.synth.randomize`): each attempt draws the camera
+(scale, FOV, tilt 0-50° off the table normal at any azimuth, principal point), the table (height, tilt ≤ 2°;
+70 % of scenes a finite table whose edges may be in view, with the floor 0.3-1.5 m below, a wall beyond the far
+edge and boxes on the floor), 1-2 objects kept apart plus flat distractor plates, table colour / texture,
+lighting and the camera's colour response, and a depth sensor (stereo or structured-light, z or Euclidean range;
+:mod:`effgrasp.synth.sensors`), written beside the perfect depth.  Labels stay exact under tilt: the height map
+is built in the table's frame from 3-D back-projected pixels (floor and background read 0) and the grasps are
+projected back through the camera (:func:`effgrasp.synth.labels.label_grid`,
+:func:`effgrasp.synth.labels.ortho_to_image`); surfaces hidden from the camera read as the lowest visible
+neighbour.  Off, the output is byte-identical to the fixed top-down generator.
 
-Labels (:func:`label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
+Modules: :mod:`~effgrasp.synth.world` (pybullet world, camera, table, gripper), :mod:`~effgrasp.synth.objects`
+(object families and records, settling), :mod:`~effgrasp.synth.labels` (height map, analytic check,
+projections), :mod:`~effgrasp.synth.grasp_files` (Jacquard's grasp text), :mod:`~effgrasp.synth.randomize`
+(ranges and draws), :mod:`~effgrasp.synth.sensors` (depth sensors, colour response),
+:mod:`~effgrasp.synth.generate` (scenes), :mod:`~effgrasp.synth.trials` (simulated grasp trials),
+:mod:`~effgrasp.synth.cli` (``effgrasp-synth``).
+
+Labels (:func:`effgrasp.synth.labels.label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
 are checked analytically on the orthographic height map (:func:`orthographic_height_map`) for a parallel-jaw
 gripper (:class:`effgrasp.synth.world.Gripper`): the fingertips descend to ``finger_depth`` below the
 surface at the grasp centre (not below ``min_height``), both finger footprints must be free down there, the

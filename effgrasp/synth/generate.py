@@ -79,7 +79,8 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
             return None
     if objects[0].any() or objects[-1].any() or objects[:, 0].any() or objects[:, -1].any():
         return None
-    height_map = orthographic_height_map(depth, camera, table)
+    # the floor and background boxes (bodies below the support's id) are no place for grasps: height 0 there
+    height_map = orthographic_height_map(depth, camera, table, ignore=(segmentation >= 0) & (segmentation < plane))
     grasps = label_grasps(height_map, camera, gripper, rng, n_centres, n_angles, max_grasps, table)
     scene = {"id": scene_id, "camera": camera.to_dict(), "gripper": gripper.to_dict(), "objects": settled,
              "physics": {"timestep": TIMESTEP_S, "gravity": [0.0, 0.0, -9.81], "settle_steps": steps},
@@ -109,7 +110,8 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
     if randomized is not None:
         from effgrasp.synth.sensors import sensor_depth
 
-        tifffile.imwrite(f"{prefix}stereo_depth.tiff", sensor_depth(depth, randomized["sensor"], rng),
+        tifffile.imwrite(f"{prefix}stereo_depth.tiff", sensor_depth(depth, randomized["sensor"], rng,
+                                                                        (camera.fx, camera.fy, camera.cx, camera.cy)),
                          compression="zlib", compressionargs={"level": 1}, metadata=None, software=None)
     Path(f"{prefix}grasps.txt").write_text(jacquard_lines(grasps))
     scene["n_grasps"] = int(len(grasps))
@@ -163,7 +165,7 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
             for _ in range(max_attempts):
                 if randomize:
                     values = draw(rng, ranges, res)
-                    camera, table = randomized_camera(values, res), Table(**values["table"])
+                    camera, table = randomized_camera(values, res), Table.from_dict(values["table"])
                     records = randomized_records(rng, values, family, shape, table)
                     directory = write_scene(client, out, scene_id, records, camera, gripper, rng, used, n_centres,
                                             n_angles, max_grasps, validate, table=table, randomized=values,
@@ -189,14 +191,16 @@ def randomized_camera(values: dict[str, Any], res: int) -> Camera:
     ``distance`` metres, its axis ``tilt_deg`` off world vertical toward ``azimuth_deg``; near/far planes
     sized to the distance (near 1 cm, so that close-ups do not clip tall objects)."""
     cam = values["camera"]
-    table = Table(**values["table"])
+    table = Table.from_dict(values["table"])
     x, y = cam["look_at"]
     look = np.array([x, y, table.height_at(x, y)])
     tilt, azimuth = math.radians(cam["tilt_deg"]), math.radians(cam["azimuth_deg"])
     direction = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])
     eye = look + cam["distance"] * direction
+    # far: beyond the floor and background of a finite table seen obliquely
+    far = float(cam["distance"]) + (1.0 if table.size is None else 8.0)
     return Camera(width=res, height=res, fov_deg=cam["fov_deg"], eye=tuple(float(v) for v in eye), near=0.01,
-                  far=float(cam["distance"]) + 1.0, look_at=tuple(float(v) for v in look),
+                  far=far, look_at=tuple(float(v) for v in look),
                   principal_offset=tuple(float(v) for v in cam["principal_offset"]))
 
 

@@ -58,12 +58,15 @@ def _exact_top_down(camera: Camera, table: Table | None) -> bool:
     return camera.top_down and (table is None or table.flat)
 
 
-def orthographic_height_map(depth: np.ndarray, camera: Camera, table: Table | None = None) -> np.ndarray:
+def orthographic_height_map(depth: np.ndarray, camera: Camera, table: Table | None = None,
+                            ignore: np.ndarray | None = None) -> np.ndarray:
     """Heights above the table seen from straight above it, on the image-sized grid of :func:`label_grid`.
 
     Args:
         depth: ``(H, W)`` float32 z-distance from the camera (metres), perfect (no holes).
         table: the support plane (default: the ground plane z = 0).
+        ignore: optional ``(H, W)`` bool of image pixels to read as height 0 (the floor and background boxes
+            around a finite table: surfaces below the table read 0 anyway).
     Returns:
         float32 metres on the grid of :func:`label_grid` (``(H, W)``, or smaller for a randomised close-up):
         cell (row i, column j) holds the height above the table of the highest
@@ -93,6 +96,8 @@ def orthographic_height_map(depth: np.ndarray, camera: Camera, table: Table | No
         u = np.rint(gcx + local[0] * scale).astype(np.int64)
         v = np.rint(gcy - local[1] * scale).astype(np.int64)
         z = np.maximum(local[2], 0.0).astype(np.float32)
+    if ignore is not None and ignore.any():
+        z = np.where(ignore.reshape(z.shape), np.float32(0.0), z)
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     flat = np.full(height * width, -1.0, dtype=np.float32)
     np.maximum.at(flat, (v[inside] * width + u[inside]), z[inside])

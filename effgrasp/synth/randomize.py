@@ -38,22 +38,34 @@ class Randomization:
 
     Camera: ``px_per_m`` (log-uniform, at res 300), ``fov_deg``, ``tilt_deg`` (optical axis off the table
     normal, random azimuth), ``principal_px`` (principal point offset, each axis, at res 300).
-    Table: ``table_height`` (m), ``table_tilt_deg``.  Objects: ``objects`` (count, integers, at most one per
+    Table: ``table_height`` (m), ``table_tilt_deg``; with probability ``table_finite`` a finite table of
+    ``table_size`` (m, each side) whose edges may be in view, the floor ``floor_drop`` m below it, with
+    probability ``wall`` a wall ``wall_gap`` m beyond its far edge, and ``floor_clutter`` boxes on the floor
+    (else the endless plane).  Objects: ``objects`` (count, integers, at most one per
     12 cm of view width), ``extent`` (m, largest side, capped at 45 % of the view and 35 % of the camera distance), ``distractors`` (count of
     flat 1.5-3.5 mm plates of ``distractor_size`` m: visible clutter too low to grasp).
     Depth sensor (see the module doc): ``noise_sigma0`` (m), ``noise_sigma2`` (m per m²), ``quant_step2``
     (m per m²), ``edge_drop`` (probability), ``edge_dilate_px`` (integers), ``holes`` (count, integers),
-    ``hole_radius_px``.  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
+    ``hole_radius_px``; with probability ``kinect`` the structured-light model instead (:mod:`effgrasp.synth.sensors`:
+    projector shadows, Nguyen et al.'s axial noise × ``kinect_noise_scale``, 1/8-pixel disparity steps, a
+    ``flying`` fraction of edge pixels mixed between the surfaces), and with probability ``range_depth`` the
+    sensor depth written as Euclidean range instead of z.  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
     texture instead of a plain colour), ``light_elevation_deg``, ``light_intensity`` (diffuse coefficient),
     ``ambient``, ``white_balance`` (gain per channel), ``gamma``, ``rgb_noise`` (σ, 0-255 scale).
     """
 
     px_per_m: Range = (200.0, 1700.0)
     fov_deg: Range = (40.0, 70.0)
-    tilt_deg: Range = (0.0, 5.0)
+    tilt_deg: Range = (0.0, 50.0)
     principal_px: Range = (-6.0, 6.0)
     table_height: Range = (-0.05, 0.05)
     table_tilt_deg: Range = (0.0, 2.0)
+    table_finite: float = 0.7
+    table_size: Range = (0.3, 1.4)
+    floor_drop: Range = (0.3, 1.5)
+    wall: float = 0.5
+    wall_gap: Range = (0.0, 0.8)
+    floor_clutter: Range = (0, 4)
     objects: Range = (1, 2)
     extent: Range = (0.03, 0.15)
     distractors: Range = (0, 3)
@@ -65,6 +77,10 @@ class Randomization:
     edge_dilate_px: Range = (0, 2)
     holes: Range = (0, 20)
     hole_radius_px: Range = (1.0, 4.0)
+    kinect: float = 0.5
+    kinect_noise_scale: Range = (0.7, 1.5)
+    flying: Range = (0.2, 0.8)
+    range_depth: float = 0.4
     table_rgb: Range = (0.2, 0.95)
     table_texture: float = 0.5
     light_elevation_deg: Range = (35.0, 90.0)
@@ -94,6 +110,50 @@ def _uniform(rng: np.random.Generator, bounds: Range) -> float:
 
 def _integer(rng: np.random.Generator, bounds: Range) -> int:
     return int(rng.integers(int(bounds[0]), int(bounds[1]) + 1))
+
+
+def _exit_distance(offset: np.ndarray, half: np.ndarray, direction: np.ndarray) -> float:
+    """Distance from the table origin along the unit ``direction`` (x, y) to the edge of the rectangle of
+    half sides ``half`` centred at ``offset`` (the origin lies inside it)."""
+    steps = [(offset[i] + math.copysign(half[i], direction[i])) / direction[i] for i in range(2)
+             if abs(direction[i]) > 1e-9]
+    return float(min(t for t in steps if t > 0))
+
+
+def finite_table(rng: np.random.Generator, ranges: Randomization, margin: float, camera_azimuth_deg: float,
+                 height: float) -> dict[str, Any]:
+    """The finite-table fields of :class:`effgrasp.synth.world.Table`: ``size``, ``offset`` (the objects'
+    area, ``margin`` m around the origin, stays on the table), ``drop``, ``floor_rgba`` and the
+    ``background`` boxes (a wall beyond the edge the camera looks toward, clutter on the floor)."""
+    size = np.array([max(_uniform(rng, ranges.table_size), 2.0 * margin + 0.02) for _ in range(2)])
+    half = size / 2.0
+    offset = np.array([_uniform(rng, (-(h - margin), h - margin)) for h in half])
+    drop = _uniform(rng, ranges.floor_drop)
+    floor_z = height - drop
+    background: list[dict[str, Any]] = []
+    away = math.radians(camera_azimuth_deg) + math.pi  # the camera sits toward its azimuth, looks the other way
+    if rng.random() < ranges.wall:
+        direction = np.array([math.cos(away), math.sin(away)])
+        distance = _exit_distance(offset, half, direction) + _uniform(rng, ranges.wall_gap) + 0.03
+        wall_height = drop + _uniform(rng, (0.1, 1.0))
+        centre = direction * distance
+        background.append({"half_extents": [0.025, _uniform(rng, (0.5, 1.5)), wall_height / 2.0],
+                           "position": [float(centre[0]), float(centre[1]), floor_z + wall_height / 2.0],
+                           "orientation": [0.0, 0.0, math.sin(away / 2.0), math.cos(away / 2.0)],
+                           "rgba": [float(v) for v in rng.uniform(0.2, 0.95, size=3)] + [1.0]})
+    for _ in range(_integer(rng, ranges.floor_clutter)):
+        for _attempt in range(10):
+            xy = rng.uniform(-1.5, 1.5, size=2)
+            box = rng.uniform(0.03, 0.2, size=3)
+            if np.any(np.abs(xy - offset) > half + box[:2] + 0.05):  # off the table (and not under it)
+                yaw = _uniform(rng, (-math.pi, math.pi))
+                background.append({"half_extents": [float(v) for v in box],
+                                   "position": [float(xy[0]), float(xy[1]), floor_z + float(box[2])],
+                                   "orientation": [0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)],
+                                   "rgba": [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]})
+                break
+    return {"size": [float(v) for v in size], "offset": [float(v) for v in offset], "drop": drop,
+            "background": background, "floor_rgba": [float(v) for v in rng.uniform(0.15, 0.8, size=3)] + [1.0]}
 
 
 def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str, Any]:
@@ -132,11 +192,18 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
                    for _ in range(_integer(rng, ranges.distractors))]
     objects = {"count": count, "extent_range": [extent_low, extent_high],
                "spread": max(0.4 * half_view - 0.02 * (count - 1) - extent_high / 2, 0.003)}
+    if rng.random() < ranges.table_finite:
+        plates = max((math.hypot(*plate["xy"]) + max(plate["half_extents"][:2]) for plate in distractors), default=0.0)
+        margin = max(objects["spread"] + extent_high / 2.0 + 0.02, plates + 0.02)
+        table.update(finite_table(rng, ranges, margin, camera["azimuth_deg"], table["height"]))
     sensor = {"sigma0": _uniform(rng, ranges.noise_sigma0), "sigma2": _uniform(rng, ranges.noise_sigma2),
               "quant_step2": _uniform(rng, ranges.quant_step2), "edge_drop": _uniform(rng, ranges.edge_drop),
               "edge_dilate_px": _integer(rng, ranges.edge_dilate_px), "holes": _integer(rng, ranges.holes),
               "hole_radius_px": _uniform(rng, ranges.hole_radius_px) * zoom, "edge_jump_m": 0.004,
-              "edge_rel": 0.01}
+              "edge_rel": 0.01, "kind": "kinect" if rng.random() < ranges.kinect else "stereo",
+              "depth_as": "range" if rng.random() < ranges.range_depth else "z",
+              "kinect_noise_scale": _uniform(rng, ranges.kinect_noise_scale), "flying": _uniform(rng, ranges.flying),
+              "projector_side": 1 if rng.random() < 0.5 else -1}
     elevation = math.radians(_uniform(rng, ranges.light_elevation_deg))
     light_azimuth = rng.uniform(-math.pi, math.pi)
     rgb = {"table_rgba": [_uniform(rng, ranges.table_rgb) for _ in range(3)] + [1.0],

@@ -160,15 +160,31 @@ class Camera:
 @dataclass(frozen=True)
 class Table:
     """The support plane: height of its centre (world z, metres) and a tilt of ``tilt_deg`` about the
-    horizontal axis at ``azimuth_deg`` from world +x.  The default is the ground plane z = 0."""
+    horizontal axis at ``azimuth_deg`` from world +x.  The default is the ground plane z = 0, endless.
+
+    A finite table (``size`` given): a 4 cm thick slab whose top face is the support plane, ``size`` (x, y)
+    metres in the table's own frame, its centre at ``offset`` (x, y) metres from ``origin`` in that frame;
+    then the floor (flat, world z = ``height - drop``) lies below it and ``background`` holds static boxes
+    (walls, a second table, clutter on the floor): records ``{"half_extents", "position", "orientation",
+    "rgba"}`` in world metres.  ``floor_rgba`` colours the floor.
+    """
 
     height: float = 0.0
     tilt_deg: float = 0.0
     azimuth_deg: float = 0.0
+    size: tuple[float, float] | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
+    drop: float = 0.0
+    background: tuple[dict[str, Any], ...] = ()
+    floor_rgba: tuple[float, float, float, float] = (0.5, 0.5, 0.5, 1.0)
 
     @property
     def flat(self) -> bool:
-        return self.height == 0.0 and self.tilt_deg == 0.0
+        return self.height == 0.0 and self.tilt_deg == 0.0 and self.size is None
+
+    @property
+    def finite(self) -> bool:
+        return self.size is not None
 
     @property
     def origin(self) -> np.ndarray:
@@ -191,11 +207,37 @@ class Table:
         return float(self.height - (normal[0] * x + normal[1] * y) / normal[2])
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        record = asdict(self)
+        if self.size is None:  # the endless plane: the fields it had before finite tables existed
+            for key in ("size", "offset", "drop", "background", "floor_rgba"):
+                del record[key]
+        else:
+            record.update(size=list(self.size), offset=list(self.offset), background=list(self.background),
+                          floor_rgba=list(self.floor_rgba))
+        return record
 
     @classmethod
     def from_dict(cls, record: dict[str, Any] | None) -> Table:
-        return cls(**(record or {}))
+        values = dict(record or {})
+        for key in ("size", "offset", "floor_rgba"):
+            if values.get(key) is not None:
+                values[key] = tuple(float(v) for v in values[key])
+        if "background" in values:
+            values["background"] = tuple(dict(box) for box in values["background"])
+        return cls(**values)
+
+
+TABLE_THICKNESS = 0.04  # metres, the slab of a finite table
+
+
+def _static_box(client: int, half_extents: list[float], position: list[float], orientation: list[float],
+                rgba: list[float]) -> int:
+    collision = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half_extents, physicsClientId=client)
+    visual = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba,
+                                        physicsClientId=client)
+    body = pybullet.createMultiBody(0.0, collision, visual, position, orientation, physicsClientId=client)
+    pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
+    return body
 
 
 @dataclass(frozen=True)
@@ -269,11 +311,22 @@ def connect(renderer: str = "tiny") -> tuple[int, str]:
 
 
 def reset_world(client: int, table: Table | None = None) -> int:
-    """Empty the world, set gravity and the time step, load the ground plane (at the ``table`` pose, default
-    z = 0 and flat); returns the plane's body id."""
+    """Empty the world, set gravity and the time step, and build the support: the ground plane (at the
+    ``table`` pose, default z = 0 and flat), or for a finite table the floor, the ``background`` boxes and
+    then the table slab.  Returns the support's body id; every body with a smaller id is floor or background.
+    """
     pybullet.resetSimulation(physicsClientId=client)
     pybullet.setGravity(0.0, 0.0, GRAVITY, physicsClientId=client)
     pybullet.setTimeStep(TIMESTEP_S, physicsClientId=client)
+    if table is not None and table.finite:
+        floor = pybullet.loadURDF("plane.urdf", [0.0, 0.0, table.height - table.drop], physicsClientId=client)
+        pybullet.changeVisualShape(floor, -1, rgbaColor=list(table.floor_rgba), physicsClientId=client)
+        for box in table.background:
+            _static_box(client, list(box["half_extents"]), list(box["position"]), list(box["orientation"]),
+                        list(box["rgba"]))
+        centre = table.origin + table.rotation @ np.array([*table.offset, -TABLE_THICKNESS / 2.0])
+        half = [table.size[0] / 2.0, table.size[1] / 2.0, TABLE_THICKNESS / 2.0]
+        return _static_box(client, half, [float(v) for v in centre], table.quaternion, [0.8, 0.8, 0.8, 1.0])
     if table is None or table.flat:
         plane = pybullet.loadURDF("plane.urdf", physicsClientId=client)
     else:
