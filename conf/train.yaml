@@ -19,8 +19,9 @@ seed: 0
 # Resume an interrupted run (weights, optimiser, epoch, callbacks): null = start fresh; "last" =
 # <run dir>/checkpoints/last.ckpt (pass the old run's hydra.run.dir too); or a checkpoint path.
 ckpt_path: null
-# Fine-tune: a NEW run whose network starts from the net weights of any effgrasp checkpoint (e.g.
-# weights/effgrasp-d.ckpt), with a fresh optimiser and epoch 0. The checkpoint's model config and
+# Fine-tune: a NEW run whose network starts from the net weights of any effgrasp checkpoint (e.g. the
+# shipped weights/effgrasp_lite-d.ckpt; weights/effgrasp-d.ckpt only once make pretrain has written it), with a
+# fresh optimiser and epoch 0. The checkpoint's model config and
 # data.modality are used unless given on the command line (model=..., model.KEY=..., data.modality=...);
 # a layer of another shape is a one-line error naming it. Not a resume: that is ckpt_path (effgrasp/finetune.py).
 init_from: null

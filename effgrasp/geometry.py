@@ -1,6 +1,6 @@
 """Grasp rectangle geometry: grasp <-> polygon conversion, exact convex-polygon IoU, angle arithmetic.
 
-Conventions (see ``DESIGN.md``):
+Conventions (see ``docs/design.md``, "Grasps in pixels"):
 
 - A grasp is ``(cx, cy, angle, length, jaw)`` in pixels; ``x`` is the image column, ``y`` the image row
   (pointing down). ``angle`` is in radians in [-pi/2, pi/2), measured from the image x-axis toward image

@@ -66,7 +66,7 @@ class GraspModule(L.LightningModule):
             multiplies by it. Must equal the representation's ``max_width_px``.
         top_k: grasps decoded per image for the top-k figure (top-1 is always the first).
         min_distance, threshold, smooth_sigma: decoder settings (see `effgrasp.representation.decode`).
-        jaw_ratio: predicted jaw = ``jaw_ratio`` × predicted opening (DESIGN.md: 1/2).
+        jaw_ratio: predicted jaw = ``jaw_ratio`` × predicted opening (docs/design.md: 1/2).
         angle_threshold_deg, iou_threshold: the rectangle metric (30°, 0.25).
         beta: Smooth L1 transition point.
         channels_last: run the net and its input batches in ``channels_last`` memory format (the fast
