@@ -12,13 +12,15 @@ from __future__ import annotations
 import logging
 import time
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import hydra
 import lightning as L
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from effgrasp.checks import check_run_dir, check_train_config, preflight_samples
 from effgrasp.config import (
@@ -81,11 +83,74 @@ def run_info(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
-def train(cfg: DictConfig) -> dict[str, Any]:
-    """Fit, select on val, test once; write and return the run's ``metrics.json`` payload."""
+def composed_defaults() -> DictConfig | None:
+    """``conf/train.yaml`` composed with no override (None when the caller's Hydra has no ``train`` config).
+
+    Composed in the caller's initialised Hydra when there is one (``with initialize_config_dir(...)`` around
+    ``train(compose(...))``), else in a Hydra initialised here for the call.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import MissingConfigException
+
+    try:
+        if GlobalHydra.instance().is_initialized():
+            return compose(config_name="train")
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            return compose(config_name="train")
+    except MissingConfigException:
+        return None
+
+
+def implied_overrides(cfg: DictConfig) -> list[str]:
+    """The ``init_from`` choices a config composed outside a Hydra app makes, as override keys.
+
+    ``"model"`` when ``cfg.model`` differs in any key from the composed default's (the caller's model is
+    then kept whole, as ``model=NAME`` on the command line keeps it), ``"data.modality"`` when the modality
+    differs from the default's. A choice equal to the default cannot be told from no choice: the checkpoint's
+    value is used; pass ``train(cfg, overrides=[...])`` to say exactly what was chosen.
+    """
+    defaults = composed_defaults()
+    if defaults is None:
+        log.warning("init_from: no composed default config to compare with: the checkpoint's model and modality "
+                    "are used (pass train(cfg, overrides=...) to keep yours)")
+        return []
+    implied = []
+    if OmegaConf.to_container(cfg.model, resolve=False) != OmegaConf.to_container(defaults.model, resolve=False):
+        implied.append("model")
+    if cfg.data.get("modality") != defaults.data.get("modality"):
+        implied.append("data.modality")
+    return implied
+
+
+def caller_overrides(cfg: DictConfig, overrides: Sequence[str] | None) -> list[str]:
+    """What the caller set (the ``overrides`` `init_config` keeps): ``overrides`` when given; inside a Hydra
+    app its command line; else `implied_overrides`."""
+    if overrides is not None:
+        return list(overrides)
+    if HydraConfig.initialized():
+        return task_overrides()
+    return implied_overrides(cfg) if cfg.get("init_from") not in (None, "", "null") else []
+
+
+def train(cfg: DictConfig, overrides: Sequence[str] | None = None) -> dict[str, Any]:
+    """Fit, select on val, test once; write and return the run's ``metrics.json`` payload.
+
+    Args:
+        cfg: a composed ``train`` config.
+        overrides: the overrides ``cfg`` was composed with, for ``init_from``: the model and modality they set
+            are kept, the others come from the checkpoint (`effgrasp.finetune.init_config`). None: the command
+            line inside a Hydra app; outside one, what differs from the composed defaults (`implied_overrides`).
+
+    The config is checked (`effgrasp.checks.check_train_config`) before anything is read, and once more after
+    ``init_from`` has filled in the checkpoint's model and modality.
+    """
     started = time.time()
     check_train_config(cfg)
-    cfg = init_config(cfg, task_overrides())  # init_from: model and modality from the checkpoint
+    final = init_config(cfg, caller_overrides(cfg, overrides))  # init_from: model and modality
+    if final is not cfg:
+        check_train_config(final)
+    cfg = final
     output_dir = Path(cfg.paths.output_dir)
     check_run_dir(output_dir, cfg.get("ckpt_path"))
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -119,7 +184,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         n=datamodule.split_sizes(),
         params=count_parameters(net),
         checkpoint=selected,
-        overrides=task_overrides(),
+        overrides=list(overrides) if overrides is not None else task_overrides(),
         commit=git_commit(),
         seconds=round(time.time() - started, 2),
     )

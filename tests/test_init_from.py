@@ -6,16 +6,17 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
-from compose import compose_config
+from compose import CONF_DIR, compose_config
 from hydra.utils import instantiate
 
-from effgrasp.errors import CheckpointError
+from effgrasp.errors import CheckpointError, ConfigError
 from effgrasp.finetune import adapt_input_weight, init_config, load_net_weights, read_checkpoint
 from effgrasp.train import train
 
@@ -143,3 +144,49 @@ def test_every_model_names_an_encoder(name: str) -> None:
     everything = {id(p) for p in net.parameters()}
     assert encoder and encoder < everything
     assert not encoder & {id(p) for p in net.heads.parameters()}
+
+
+@pytest.mark.parametrize(("choice", "message"), [
+    ("model=ggcnn2", "is missing from the checkpoint"),
+    ("data.modality=rgb", "has shape (8, 1, 3, 3) in the checkpoint but (8, 3, 3, 3)"),
+])
+@pytest.mark.parametrize("inside_compose", [False, True], ids=["composed", "inside initialize_config_dir"])
+def test_programmatic_train_keeps_the_callers_choices(synthetic_root: Path, pretrained: Path, tmp_path: Path,
+                                                      choice: str, message: str, inside_compose: bool) -> None:
+    """``train(compose([... init_from=X, choice]))`` outside a Hydra app (what pretrain.py, the demo and the
+    experiments do): a model or modality other than the composed default is the caller's and is kept, so the
+    depth-only effgrasp_lite checkpoint does not fit it (strict) — instead of being swapped in silently."""
+    from hydra import compose, initialize_config_dir
+
+    overrides = [*data(synthetic_root), *TINY, f"init_from={pretrained}", choice, "trainer.max_epochs=1",
+                 "++trainer.limit_train_batches=1", f"paths.output_dir={tmp_path}"]
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        if inside_compose:  # the caller's Hydra stays initialised while train runs (pretrain.py)
+            with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+                train(compose(config_name="train", overrides=overrides))
+        else:
+            train(compose_config("train", overrides))
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_train_takes_the_callers_overrides(synthetic_root: Path, pretrained: Path, tmp_path: Path) -> None:
+    """The issue's case: data.modality=rgbd equals the composed default, so only the caller can say it chose
+    it: ``train(cfg, overrides=...)``. The d checkpoint then starts an RGB-D run (init_input=adapt)."""
+    choices = ["data.modality=rgbd", "model=effgrasp_lite", "init_input=adapt"]
+    cfg = compose_config("train", [*data(synthetic_root), *TINY, f"init_from={pretrained}", *choices,
+                                   "trainer.max_epochs=1", "++trainer.limit_train_batches=1"], tmp_path)
+    train(cfg, overrides=choices)
+    saved = read_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["effgrasp"]
+    assert saved["data"]["modality"] == "rgbd" and saved["model"]["in_channels"] == 4
+
+
+def test_the_final_config_is_checked(synthetic_root: Path, pretrained: Path, tmp_path: Path) -> None:
+    """The config after init_config (the checkpoint's modality and model) goes through check_train_config:
+    a checkpoint recording a modality no reader knows is one ConfigError, before any data is read."""
+    checkpoint = torch.load(pretrained, map_location="cpu", weights_only=True)
+    checkpoint["effgrasp"]["data"]["modality"] = "depth"
+    torch.save(checkpoint, tmp_path / "odd.ckpt")
+    cfg = compose_config("train", [*data(synthetic_root), *TINY, f"init_from={tmp_path / 'odd.ckpt'}",
+                                   "trainer.max_epochs=1"], tmp_path / "run")
+    with pytest.raises(ConfigError, match=r"data.modality='depth' \(str\): expected one of d, rgb, rgbd"):
+        train(cfg)
