@@ -67,15 +67,13 @@ class ValClock(L.Callback):
             handle.write(json.dumps(row) + "\n")
 
 
-def ensure_scenes(data_dir: Path, train: int, test: int, res: int) -> tuple[Path, Path]:
+def benchmark_scenes(data_dir: Path, train: int, test: int, res: int) -> tuple[Path, Path]:
     """Generate (once) ``train`` scenes of the training object families and ``test`` of unseen ones."""
-    from effgrasp.synth.generate import generate_scenes
+    from effgrasp.synth.generate import ensure_scenes
 
     roots = (data_dir / "train", data_dir / "test")
     for root, count, objects, seed in ((roots[0], train, "train", 0), (roots[1], test, "test", 1)):
-        if len([p for p in root.glob("*") if p.is_dir()]) != count:
-            print(f"generating {count} {objects} scenes into {root}", flush=True)
-            generate_scenes(root, count, res=res, seed=seed, objects=objects, progress=False)
+        ensure_scenes(root, count, res=res, seed=seed, objects=objects, progress=False)
     return roots
 
 
@@ -182,7 +180,7 @@ def main() -> None:
     unknown = [n for n in nets if n not in NETS] + [p for p in precisions if p not in PRECISION_OVERRIDES]
     if unknown:
         raise SystemExit(f"time_to_accuracy: unknown net or precision {unknown[0]!r}")
-    roots = ensure_scenes(args.data_dir, args.scenes, args.test_scenes, args.res)
+    roots = benchmark_scenes(args.data_dir, args.scenes, args.test_scenes, args.res)
     # Each run's budget covers training; startup, the last validation and the test pass come on top.
     budget_s = max(60.0, args.budget_min * 60 / (len(nets) * len(precisions)) - 45)
     runs = []

@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -28,22 +27,6 @@ from omegaconf import DictConfig, OmegaConf
 from effgrasp.config import CONF_DIR, git_commit, load_checkpoint, run_entry_point, write_json
 
 log = logging.getLogger("effgrasp.demo")
-
-
-def ensure_scenes(out: Path, scenes: int, res: int, seed: int, objects: str) -> Path:
-    """Generate ``scenes`` scenes into ``out`` unless a previous run left the same set there."""
-    from effgrasp.synth.generate import generate_scenes
-
-    settings = {"scenes": scenes, "res": res, "seed": seed, "objects": objects}
-    manifest = out / "manifest.json"
-    if manifest.is_file() and json.loads(manifest.read_text()) == settings:
-        log.info("reusing %d %s scenes in %s", scenes, objects, out)
-        return out
-    started = time.time()
-    generate_scenes(out, scenes=scenes, res=res, seed=seed, objects=objects)
-    write_json(manifest, settings)
-    log.info("generated %d %s scenes in %.0f s", scenes, objects, time.time() - started)
-    return out
 
 
 def train_overrides(cfg: DictConfig, run_dir: Path) -> list[str]:
@@ -118,8 +101,10 @@ def demo(cfg: DictConfig) -> dict:
     started = time.time()
     run_dir = Path(cfg.paths.output_dir)
     data_dir = Path(cfg.data_dir)
-    ensure_scenes(data_dir / "train", cfg.scenes_train, cfg.res, cfg.seed, "train")
-    ensure_scenes(data_dir / "test", cfg.scenes_test, cfg.res, cfg.seed + 1, "test")
+    from effgrasp.synth.generate import ensure_scenes
+
+    ensure_scenes(data_dir / "train", cfg.scenes_train, res=cfg.res, seed=cfg.seed, objects="train")
+    ensure_scenes(data_dir / "test", cfg.scenes_test, res=cfg.res, seed=cfg.seed + 1, objects="test")
 
     trained = train(compose(config_name="train", overrides=train_overrides(cfg, run_dir)))
     ckpt = trained["checkpoint"] or str(run_dir / "train" / "checkpoints" / "last.ckpt")

@@ -25,30 +25,12 @@ import json
 import logging
 import shlex
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import torch
 
 log = logging.getLogger("effgrasp.pretrain")
-
-
-def ensure_scenes(out: Path, settings: dict[str, Any]) -> float:
-    """Generate randomised scenes into ``out`` unless its ``manifest.json`` records the same ``settings``
-    (``scenes, res, seed, objects``); returns the seconds spent (0 when reused)."""
-    from effgrasp.config import write_json
-    from effgrasp.synth.generate import generate_scenes
-
-    manifest = out / "manifest.json"
-    wanted = {**settings, "randomize": True}
-    if manifest.is_file() and json.loads(manifest.read_text()) == wanted:
-        log.info("reusing %d %s scenes in %s", settings["scenes"], settings["objects"], out)
-        return 0.0
-    started = time.time()
-    generate_scenes(out, randomize=True, **settings)
-    write_json(manifest, wanted)
-    return time.time() - started
 
 
 def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path) -> list[str]:
@@ -170,10 +152,12 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     from effgrasp.train import train
 
     data_dir, out = Path(args.data_dir), Path(args.out)
-    generation_s = ensure_scenes(data_dir / "train", {"scenes": args.scenes, "res": args.res, "seed": args.seed,
-                                                      "objects": "train", "progress": False})
-    generation_s += ensure_scenes(data_dir / "test", {"scenes": args.test_scenes, "res": args.res,
-                                                      "seed": args.seed + 1, "objects": "test", "progress": False})
+    from effgrasp.synth.generate import ensure_scenes
+
+    generation_s = ensure_scenes(data_dir / "train", args.scenes, res=args.res, seed=args.seed, objects="train",
+                                 randomize=True, progress=False)
+    generation_s += ensure_scenes(data_dir / "test", args.test_scenes, res=args.res, seed=args.seed + 1,
+                                  objects="test", randomize=True, progress=False)
     runs = []
     for modality in args.modalities:
         run_dir = Path(args.runs_dir) / f"{args.model}-{modality}"

@@ -34,17 +34,15 @@ TINY = ["data=synthetic", "model=effgrasp_lite", f"data.output_size={RESOLUTION}
 def ensure_scenes(data_dir: Path, counts: dict[str, int] | None = None, res: int = RESOLUTION,
                   label: str = "reproduce-smoke") -> None:
     """Render synthetic scenes under ``data_dir/synthetic/{train,test}`` (train objects, seed 0; unseen test
-    objects, seed 1) unless that many are there; ``counts``: ``{"train": n, "test": m}`` (default: the
+    objects, seed 1) unless the same set is there (`effgrasp.synth.generate.ensure_scenes`); ``counts``: ``{"train": n, "test": m}`` (default: the
     smoke's), ``res``: image side in pixels."""
-    from effgrasp.synth.generate import generate_scenes
+    from effgrasp.synth.generate import ensure_scenes
 
     counts = counts or {"train": TRAIN_SCENES, "test": TEST_SCENES}
     for part, seed in (("train", 0), ("test", 1)):
         folder, count = data_dir / "synthetic" / part, counts[part]
-        if folder.is_dir() and sum(1 for p in folder.iterdir() if p.is_dir()) >= count:
-            continue
-        print(f"{label}: generating {count} {part} scenes at {res} px in {folder}", flush=True)
-        generate_scenes(folder, count, res=res, seed=seed, objects=part, progress=False)
+        if ensure_scenes(folder, count, res=res, seed=seed, objects=part, progress=False):
+            print(f"{label}: generated {count} {part} scenes at {res} px in {folder}", flush=True)
 
 
 def run_sweep(experiment: str, sweep_dir: Path, overrides: Sequence[str], label: str = "reproduce-smoke",

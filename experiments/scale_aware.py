@@ -37,13 +37,12 @@ DEFAULT_HEIGHT = 0.6
 DEFAULT_VIEW = 0.4
 
 
-def ensure_scenes(out: Path, scenes: int, res: int, seed: int, objects: str, height: float) -> Path:
-    """``scenes`` synthetic scenes under ``out`` (generated unless that many are there already)."""
-    from effgrasp.synth.generate import generate_scenes
+def height_scenes(out: Path, scenes: int, res: int, seed: int, objects: str, height: float) -> Path:
+    """``scenes`` synthetic scenes under ``out`` (generated unless the same set is there already)."""
+    from effgrasp.synth.generate import ensure_scenes
 
-    if len(list(out.glob("*/scene.json"))) < scenes:
-        generate_scenes(out, scenes, res=res, seed=seed, objects=objects, camera_height=height,
-                        view_width=DEFAULT_VIEW * height / DEFAULT_HEIGHT, progress=False)
+    ensure_scenes(out, scenes, res=res, seed=seed, objects=objects, camera_height=height,
+                  view_width=DEFAULT_VIEW * height / DEFAULT_HEIGHT, progress=False)
     return out
 
 
@@ -123,7 +122,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     started = time.time()
     work = args.work
-    train_root = ensure_scenes(work / "scenes" / f"train_h{DEFAULT_HEIGHT:.2f}", args.train_scenes, args.res, 0,
+    train_root = height_scenes(work / "scenes" / f"train_h{DEFAULT_HEIGHT:.2f}", args.train_scenes, args.res, 0,
                                "train", DEFAULT_HEIGHT)
     ckpt = args.ckpt or train_checkpoint(work, train_root, args.output_size, args.epochs, args.max_minutes)
     detectors = {mode: GraspDetector.from_checkpoint(ckpt, rescale=mode) for mode in ("off", "auto")}
@@ -132,7 +131,7 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"{ckpt}: the checkpoint records no pixel_scale_m; train it on synthetic scenes")
     rows = []
     for height in args.heights:
-        root = ensure_scenes(work / "scenes" / f"test_h{height:.2f}", args.test_scenes, args.res, 1, "test", height)
+        root = height_scenes(work / "scenes" / f"test_h{height:.2f}", args.test_scenes, args.res, 1, "test", height)
         rows.append({"height": height, **evaluate_height(detectors, root)})
     table = markdown(rows, pixel_scale)
     payload = {"checkpoint": str(ckpt), "pixel_scale_m": pixel_scale, "rows": rows, "args": {

@@ -239,3 +239,21 @@ def test_read_grasps_uses_the_jacquard_reader(tmp_path: Path) -> None:
     path = tmp_path / "0_x_grasps.txt"
     path.write_text(jacquard_lines(grasps) + "nan;1;2;3;4\n")
     assert np.allclose(read_grasps(path), grasps, atol=1e-4)  # the NaN line is dropped, as the reader does
+
+
+def test_ensure_scenes_reuses_only_the_same_set_and_removes_surplus(tmp_path: Path) -> None:
+    """One reuse rule for every caller: the manifest of the generation settings (issue 21, bug 7)."""
+    from effgrasp.synth.generate import ensure_scenes
+
+    out = tmp_path / "scenes"
+    assert ensure_scenes(out, 3, res=64, seed=1, shape="box", progress=False) > 0
+    first = {str(p): p.stat().st_mtime_ns for p in out.glob("*/scene.json")}
+    assert len(first) == 3
+    assert ensure_scenes(out, 3, res=64, seed=1, shape="box", progress=False) == 0.0  # reused, untouched
+    assert {str(p): p.stat().st_mtime_ns for p in out.glob("*/scene.json")} == first
+    assert ensure_scenes(out, 2, res=64, seed=1, shape="box", progress=False) > 0  # shrunk: no surplus left
+    assert len(list(out.glob("*/scene.json"))) == 2
+    ensure_scenes(out, 2, res=72, seed=1, shape="box", progress=False)  # another resolution: regenerated
+    scene = json.loads(next(out.glob("*/scene.json")).read_text())
+    assert scene["camera"]["width"] == 72 and len(list(out.glob("*/scene.json"))) == 2
+    assert json.loads((out / "manifest.json").read_text())["res"] == 72

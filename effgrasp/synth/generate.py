@@ -5,8 +5,10 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import tempfile
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ from effgrasp.synth.world import (
     reset_world,
 )
 
+log = logging.getLogger("effgrasp.synth")
 
 def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[str, Any]], camera: Camera,
                 gripper: Gripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
@@ -249,3 +252,44 @@ def randomized_records(rng: np.random.Generator, values: dict[str, Any], family:
                             position=[x + normal[0], y + normal[1], table.height_at(x, y) + normal[2]],
                             orientation=list(orientation), rgba=plate["rgba"], distractor=True))
     return records
+
+
+MANIFEST = "manifest.json"
+
+
+def generation_manifest(scenes: int, settings: dict[str, Any]) -> dict[str, Any]:
+    """The plain-data record of a generation: the count and every :func:`generate_scenes` setting given
+    (``progress`` left out); randomised sets record the ranges in force (the defaults when none are given), so a
+    change of the generator's defaults is a change of the set."""
+    record = {key: value for key, value in settings.items() if key != "progress"}
+    if record.get("randomize"):
+        record["randomization"] = (record.get("randomization") or Randomization()).to_dict()
+    elif "randomization" in record:
+        del record["randomization"]
+    if isinstance(record.get("gripper"), Gripper):
+        record["gripper"] = record["gripper"].to_dict()
+    return json.loads(json.dumps({"scenes": int(scenes), **record}))
+
+
+def ensure_scenes(out: str | Path, scenes: int, **settings: Any) -> float:
+    """Scenes of :func:`generate_scenes` under ``out``, generated only when ``out/manifest.json`` does not record
+    this very set (:func:`generation_manifest`: the count, resolution, seed, family, randomisation, ...).  A set
+    that differs is removed first (every scene folder, surplus ones included), so a smaller or changed run never
+    reads old scenes.  Returns the seconds spent generating (0 when reused)."""
+    out = Path(out)
+    wanted = generation_manifest(scenes, settings)
+    manifest = out / MANIFEST
+    if manifest.is_file() and json.loads(manifest.read_text()) == wanted:
+        log.info("reusing %d scenes in %s", scenes, out)
+        return 0.0
+    if out.is_dir():
+        import shutil
+
+        for folder in [p for p in out.iterdir() if (p / "scene.json").is_file()]:
+            shutil.rmtree(folder)
+        manifest.unlink(missing_ok=True)
+    started = time.time()
+    generate_scenes(out, scenes, **settings)
+    manifest.write_text(json.dumps(wanted, indent=1, sort_keys=True))
+    log.info("generated %d scenes in %s in %.0f s", scenes, out, time.time() - started)
+    return time.time() - started

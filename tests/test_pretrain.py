@@ -1,0 +1,50 @@
+"""``make pretrain`` (effgrasp.pretrain): the model card block leaves the hand-written text alone, a finished
+run is reused and an interrupted one resumed, and nothing is written under ``weights/`` by default."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from effgrasp import pretrain
+
+
+def test_card_block_replaces_only_itself(tmp_path: Path) -> None:
+    card = tmp_path / "README.md"
+    card.write_text("# Weights\n\nHand-written figures: 52 %.\n")
+    pretrain.write_card_block(card, "generated A")
+    pretrain.write_card_block(card, "generated B\nsecond line")
+    text = card.read_text()
+    assert text.startswith("# Weights\n\nHand-written figures: 52 %.\n")
+    assert "generated A" not in text and text.count(pretrain.CARD_BEGIN) == 1
+    assert f"{pretrain.CARD_BEGIN}\ngenerated B\nsecond line\n{pretrain.CARD_END}\n" in text
+    (tmp_path / "new.md").unlink(missing_ok=True)
+    pretrain.write_card_block(tmp_path / "new.md", "only")
+    assert (tmp_path / "new.md").read_text() == f"{pretrain.CARD_BEGIN}\nonly\n{pretrain.CARD_END}\n"
+
+
+def test_default_output_is_not_the_shipped_weights_folder() -> None:
+    args = pretrain.parse([])
+    assert not Path(args.out).resolve() == (Path(__file__).resolve().parents[1] / "weights")
+
+
+def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
+    argv = ["--scenes", "6", "--test-scenes", "2", "--res", "64", "--output-size", "64", "--budget-min", "1",
+            "--model", "effgrasp_lite", "--modalities", "d", "--max-epochs", "1", "--batch-size", "2",
+            "--data-dir", str(tmp_path / "scenes"), "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "w"),
+            "--train-override", "data.depth_norm=table", "--train-override", "trainer.enable_progress_bar=false",
+            "--train-override", "~callbacks.progress_bar"]
+    first = pretrain.pretrain(pretrain.parse(argv), "test")
+    written = tmp_path / "w" / "effgrasp_lite-d.ckpt"
+    assert written.is_file() and len(first) == 1
+    metrics = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
+    assert metrics["n"]["test"] == 2
+    stamp = (tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").stat().st_mtime_ns
+    again = pretrain.pretrain(pretrain.parse(argv), "test")  # finished: reused, not retrained
+    assert (tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").stat().st_mtime_ns == stamp
+    assert again[0]["metrics"] == first[0]["metrics"]
+    from effgrasp.config import load_checkpoint
+
+    _, info = load_checkpoint(written)
+    assert info["data"]["depth_norm"] == "table"
+    assert pretrain.CARD_BEGIN in (tmp_path / "w" / "README.md").read_text()
