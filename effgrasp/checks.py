@@ -235,6 +235,48 @@ def check_run_dir(output_dir: Path, ckpt_path: str | None) -> None:
                           "resume it, or choose another hydra.run.dir")
 
 
+def image_header_shape(path: Path) -> tuple[int, int] | None:
+    """(H, W) of an image from its header, without decoding the pixels (None when Pillow cannot read it).
+
+    Pillow's ``Image.open`` is lazy: it parses the header and leaves the pixels undecoded. Its
+    decompression-bomb guard is lifted for this call alone, so that the caller's ``max_pixels`` check (a
+    one-line error naming the size) is what refuses huge images.
+    """
+    from PIL import Image
+
+    previous = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+    except (OSError, ValueError, SyntaxError):
+        return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = previous
+    return int(height), int(width)
+
+
+def check_crop_size(datamodule: Any) -> None:
+    """Refuse a ``data.dataset.crop_size`` above the shorter side of any image the datamodule reads.
+
+    One rule for training and evaluation: the train path cannot crop beyond the image (albumentations'
+    ``CropSizeError``, mid-epoch) and the eval path would pad with replicated borders, so neither is
+    allowed. Sizes come from the RGB files' headers (nothing is decoded); a reader without
+    ``transform.crop_size`` / ``records`` is not checked.
+    """
+    readers = {id(reader): reader for reader in (datamodule.train_dataset, datamodule.test_dataset)}
+    for reader in readers.values():
+        crop = getattr(getattr(reader, "transform", None), "crop_size", None)
+        if crop is None:
+            continue
+        for record in getattr(reader, "records", []):
+            shape = image_header_shape(record.rgb_path)
+            if shape is not None and crop > min(shape):
+                raise ConfigError(f"data.dataset.crop_size={crop}: larger than the shorter side ({min(shape)} px) "
+                                  f"of {record.rgb_path} ({shape[1]}x{shape[0]}); use at most {min(shape)}, or "
+                                  "null for the shorter side")
+
+
 def preflight_samples(datamodule: Any) -> int:
     """Decode every sample of the train / val / test parts once, before fitting; returns how many.
 

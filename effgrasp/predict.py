@@ -56,9 +56,8 @@ import hydra
 import numpy as np
 import tifffile
 from omegaconf import DictConfig, ListConfig, OmegaConf
-from PIL import Image
 
-from effgrasp.checks import _check, _int_at_least, check_predict_config
+from effgrasp.checks import _check, _int_at_least, check_predict_config, image_header_shape
 from effgrasp.config import CONF_DIR, run_entry_point
 from effgrasp.detector import (
     RESCALE_MODES,
@@ -92,25 +91,6 @@ def check_size(shape: tuple[int, ...], path: Path, max_pixels: int) -> None:
     if pixels > max_pixels:
         raise InputError(f"{path}: {shape[1]}x{shape[0]} = {pixels} pixels exceeds max_pixels={max_pixels}; "
                          "downscale the image or raise max_pixels")
-
-
-def image_header_shape(path: Path) -> tuple[int, int] | None:
-    """(H, W) of an image from its header, without decoding the pixels (None when Pillow cannot read it).
-
-    Pillow's ``Image.open`` is lazy: it parses the header and leaves the pixels undecoded. Its
-    decompression-bomb guard is lifted for this call alone, so that the caller's ``max_pixels`` check (a
-    one-line error naming the size) is what refuses huge images.
-    """
-    previous = Image.MAX_IMAGE_PIXELS
-    Image.MAX_IMAGE_PIXELS = None
-    try:
-        with Image.open(path) as image:
-            width, height = image.size
-    except (OSError, ValueError, SyntaxError):
-        return None
-    finally:
-        Image.MAX_IMAGE_PIXELS = previous
-    return int(height), int(width)
 
 
 def read_rgb_input(path: Path, max_pixels: int) -> np.ndarray:

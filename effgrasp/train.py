@@ -22,7 +22,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from effgrasp.checks import check_run_dir, check_train_config, preflight_samples
+from effgrasp.checks import check_crop_size, check_run_dir, check_train_config, preflight_samples
 from effgrasp.config import (
     CONF_DIR,
     CheckpointError,
@@ -158,6 +158,7 @@ def train(cfg: DictConfig, overrides: Sequence[str] | None = None) -> dict[str, 
 
     representation = instantiate(cfg.representation)
     datamodule = instantiate(cfg.data, representation=representation)
+    check_crop_size(datamodule)
     log.info("preflight: %d samples decoded before fitting", preflight_samples(datamodule))
     net = instantiate(cfg.model)
     if cfg.get("init_from"):
