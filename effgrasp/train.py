@@ -10,6 +10,7 @@ The run directory (``paths.output_dir``, i.e. ``hydra.run.dir``) receives ``chec
 from __future__ import annotations
 
 import logging
+import math
 import time
 import zipfile
 from collections.abc import Sequence
@@ -32,11 +33,24 @@ from effgrasp.config import (
     to_plain,
     write_json,
 )
+from effgrasp.errors import ConfigError
 from effgrasp.finetune import freeze_callbacks, init_config, load_net_weights
 from effgrasp.models.blocks import count_parameters
 from effgrasp.runs import instantiate_group, stage_figures
 
 log = logging.getLogger("effgrasp.train")
+
+
+def trainer_max_time(minutes: float) -> str:
+    """Lightning's ``trainer.max_time`` string ``DD:HH:MM:SS`` of a budget in minutes (fractions kept:
+    0.5 → ``00:00:00:30``); `ConfigError` for a budget under one second (or not a number)."""
+    seconds = round(float(minutes) * 60) if math.isfinite(float(minutes)) else 0
+    if seconds < 1:
+        raise ConfigError(f"max_time of {minutes!r} minutes: expected a budget of at least one second")
+    minutes_total, secs = divmod(seconds, 60)
+    hours_total, mins = divmod(minutes_total, 60)
+    days, hours = divmod(hours_total, 24)
+    return f"{days:02d}:{hours:02d}:{mins:02d}:{secs:02d}"
 
 
 def check_complete_checkpoint(path: Path) -> None:

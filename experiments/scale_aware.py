@@ -50,12 +50,12 @@ def train_checkpoint(work: Path, train_root: Path, output_size: int, epochs: int
     """Train ``effgrasp_lite`` on ``train_root``; returns the val-selected checkpoint (or last.ckpt)."""
     from hydra import compose, initialize_config_dir
 
-    from effgrasp.train import train
+    from effgrasp.train import train, trainer_max_time
 
     run_dir = work / "train"
     overrides = ["data=synthetic", f"data.root={train_root}", "data.test_root=null", "model=effgrasp_lite",
                  f"data.output_size={output_size}", f"trainer.max_epochs={epochs}",
-                 f"++trainer.max_time=00:00:{int(max_minutes):02d}:00", "trainer.enable_progress_bar=false",
+                 f"++trainer.max_time={trainer_max_time(max_minutes)}", "trainer.enable_progress_bar=false",
                  "~callbacks.progress_bar", "trainer.enable_model_summary=false", "test=false",
                  f"paths.output_dir={run_dir}"]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
