@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import tempfile
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -91,25 +89,17 @@ def eager_fn(model: nn.Module, x: torch.Tensor, channels_last: bool) -> Callable
 
 
 def onnx_fn(model: nn.Module, x: torch.Tensor, threads: int) -> tuple[Callable[[], object], float]:
-    """ONNX Runtime (CPU, all graph optimisations) forward, and its max |ort - eager| on ``x``."""
-    import onnxruntime as ort
+    """ONNX Runtime forward of ``model`` in the session the detector runs (`effgrasp.export.onnx_session`:
+    the same export, options and no spinning threads), and its max |ort - eager| on ``x``."""
+    from effgrasp.export import OUTPUT_NAMES, onnx_session
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "model.onnx"
-        torch.onnx.export(
-            model, (x,), str(path), input_names=["image"], output_names=list(MAP_KEYS), dynamo=False
-        )
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    session = onnx_session(model, x.shape[1], x.shape[-1], threads)
     feed = {"image": x.numpy()}
-    ort_out = session.run(None, feed)
+    ort_out = session.run(list(OUTPUT_NAMES), feed)
     with torch.inference_mode():
         eager_out = model(x)
-    error = max(float(np.abs(o - eager_out[k].numpy()).max()) for o, k in zip(ort_out, MAP_KEYS, strict=True))
-    return (lambda: session.run(None, feed)), error
+    error = max(float(np.abs(o - eager_out[k].numpy()).max()) for o, k in zip(ort_out, OUTPUT_NAMES, strict=True))
+    return (lambda: session.run(list(OUTPUT_NAMES), feed)), error
 
 
 def train_images_per_second(model: nn.Module, in_channels: int, batch: int, size: int, steps: int) -> float:
