@@ -146,3 +146,27 @@ class GraspSuccessRate(Metric):
             "topk": self.topk_correct.to(torch.float32) / total,
             "n": self.total.clone(),
         }
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval ``(low, high)`` of a success rate ``successes / n`` (95 % for the default z).
+
+    ``(centre ± half) / (1 + z²/n)`` with ``centre = p + z²/(2n)`` and ``half = z √(p(1-p)/n + z²/(4n²))``;
+    ``(0, 1)`` for ``n = 0``.  Unlike ``p ± z √(p(1-p)/n)`` it stays inside [0, 1] and is not empty at 0/n or n/n.
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n={n}], got {successes}")
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = p + z * z / (2.0 * n)
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n))
+    return max(0.0, (centre - half) / denominator), min(1.0, (centre + half) / denominator)
+
+
+def rate_with_interval(successes: int, n: int) -> str:
+    """``"77.8 % (7/9; 95 % CI 45.3-93.7)"``: a success rate with its count and Wilson interval."""
+    low, high = wilson_interval(successes, n)
+    rate = 100.0 * successes / n if n else float("nan")
+    return f"{rate:.1f} % ({successes}/{n}; 95 % CI {100 * low:.1f}-{100 * high:.1f})"

@@ -156,3 +156,19 @@ def test_merged_halves_equal_one_pass() -> None:
     assert whole.total.item() == 0
     with pytest.warns(UserWarning, match="before the ``update``"):
         assert whole.compute()["top1"].item() == 0.0
+
+
+def test_wilson_interval_against_hand_worked_values() -> None:
+    """7/9 by hand: p = 0.7778, 1 + z²/n = 1.4268, centre (0.7778 + 0.2134) / 1.4268 = 0.6947, half
+    1.96 √(0.01920 + 0.01186) / 1.4268 = 0.2421 → [0.4526, 0.9368]; 0/10 → [0, 0.2775] (z² / (n + z²))."""
+    from effgrasp.metrics import rate_with_interval, wilson_interval
+
+    low, high = wilson_interval(7, 9)
+    assert low == pytest.approx(0.4526, abs=5e-4) and high == pytest.approx(0.9368, abs=5e-4)
+    low, high = wilson_interval(0, 10)
+    assert low == 0.0 and high == pytest.approx(1.959964**2 / (10 + 1.959964**2), abs=1e-9)
+    assert wilson_interval(10, 10) == pytest.approx((1 - 1.959964**2 / (10 + 1.959964**2), 1.0), abs=1e-9)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    assert rate_with_interval(7, 9) == "77.8 % (7/9; 95 % CI 45.3-93.7)"
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)

@@ -1,0 +1,96 @@
+"""Zero-shot figures of checkpoints on every image of real datasets, each with its count and a Wilson 95 %
+interval — the way an unseen-image measurement scores a checkpoint (label-free crop, exact metric).
+
+    .venv/bin/python -m experiments.real_figures weights/effgrasp_lite-d.ckpt [more.ckpt ...] \\
+        --cornell ../shared/data/cornell --jacquard ../shared/data/jacquard --out outputs/real_figures
+
+For each checkpoint: ``effgrasp-eval split=all`` on Cornell (its depth), Jacquard with the perfect depth and
+Jacquard with the stereo depth (``data.dataset.depth=stereo``), and, with ``--synthetic DIR``, a folder of
+synthetic scenes.  A dataset whose root is not given is left out.  Writes ``<out>/real_figures.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from effgrasp.metrics import rate_with_interval, wilson_interval
+
+
+def datasets(args: argparse.Namespace) -> dict[str, list[str]]:
+    """``{column name: effgrasp-eval overrides}`` of the datasets given."""
+    found: dict[str, list[str]] = {}
+    if args.cornell:
+        found["Cornell"] = ["data=cornell", f"data.root={args.cornell}"]
+    if args.jacquard:
+        found["Jacquard perfect"] = ["data=jacquard", f"data.root={args.jacquard}"]
+        found["Jacquard stereo"] = ["data=jacquard", f"data.root={args.jacquard}", "data.dataset.depth=stereo"]
+    if args.synthetic:
+        found["synthetic"] = ["data=synthetic", f"data.root={args.synthetic}", "data.test_root=null",
+                              "data.dataset.depth=stereo"]
+    return found
+
+
+def evaluate_all(checkpoint: Path, overrides: list[str], out: Path, precision: str = "32-true") -> dict[str, Any]:
+    """Top-1 / top-k of ``checkpoint`` on every sample of one dataset: counts and Wilson intervals.
+
+    ``precision``: the Lightning precision of the evaluation (fp32 by default, so that a figure does not depend
+    on whether the host has bf16 units: bf16 autocast moved 2 of 23 Jacquard images on one checkpoint)."""
+    from hydra import compose, initialize_config_dir
+
+    from effgrasp.config import CONF_DIR
+    from effgrasp.eval import evaluate
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=[f"ckpt_path={checkpoint}", "split=all", *overrides,
+                                                     f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
+                                                     f"trainer.precision={precision}"])
+    metrics = evaluate(cfg)
+    n = int(metrics["n"]["all"])
+    correct = int(round(metrics["all"]["acc"] * n))
+    correct_topk = int(round(metrics["all"]["acc_topk"] * n))
+    return {"n": n, "correct": correct, "acc": correct / n, "ci95": wilson_interval(correct, n),
+            "correct_topk": correct_topk, "acc_topk": correct_topk / n}
+
+
+def markdown(results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """One row per checkpoint, one column per dataset: top-1 with count and interval."""
+    names = sorted({name for row in results.values() for name in row})
+    lines = ["| checkpoint | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]
+    for checkpoint, row in results.items():
+        cells = [rate_with_interval(row[n]["correct"], row[n]["n"]) if n in row else "" for n in names]
+        lines.append(f"| `{checkpoint}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoints", type=Path, nargs="+")
+    parser.add_argument("--cornell", type=Path, help="Cornell root (data.root)")
+    parser.add_argument("--jacquard", type=Path, help="Jacquard root (data.root)")
+    parser.add_argument("--synthetic", type=Path, help="a folder of synthetic scenes")
+    parser.add_argument("--out", type=Path, default=Path("outputs/real_figures"))
+    parser.add_argument("--precision", default="32-true", help="Lightning precision of the evaluations")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
+    args = parse_args(argv)
+    results: dict[str, dict[str, dict[str, Any]]] = {}
+    for checkpoint in args.checkpoints:
+        row = results.setdefault(str(checkpoint), {})
+        for name, overrides in datasets(args).items():
+            run_dir = args.out / checkpoint.stem / name.replace(" ", "_")
+            row[name] = evaluate_all(checkpoint, overrides, run_dir, args.precision)
+            print(f"{checkpoint} {name}: {rate_with_interval(row[name]['correct'], row[name]['n'])}", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "real_figures.json").write_text(json.dumps(results, indent=1))
+    (args.out / "real_figures.md").write_text(markdown(results))
+    print(markdown(results))
+    return results
+
+
+if __name__ == "__main__":
+    main()
