@@ -4,9 +4,16 @@ configs (Hydra launcher plugins, Lightning loggers), or the decoder/exporter bac
 from __future__ import annotations
 
 import ast
+import os
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
+
+import numpy as np
+import pytest
+import tifffile
 
 REPO = Path(__file__).resolve().parents[1]
 # distribution name -> the module its users import
@@ -18,11 +25,16 @@ CONFIG_USES = {
     "tensorboard": ("conf/logger/tensorboard.yaml", "TensorBoardLogger"),
     "wandb": ("conf/logger/wandb.yaml", "WandbLogger"),
 }
-# distributions another dependency needs for what the package does with it: (dependency, the package's use)
+# distributions another dependency needs for what the package does with it: (dependency, the package's use,
+# a script doing that with effgrasp's own code: it must succeed, and fail with the distribution hidden).
+# onnxscript is not here: effgrasp.export runs the TorchScript exporter (dynamo=False), which exports without
+# it (checked: the export below succeeds with onnxscript hidden), so the pin in pyproject.toml is unused.
 BACKENDS = {
-    "imagecodecs": ("tifffile", "decodes Jacquard's LZW-compressed depth TIFFs"),
-    "onnx": ("torch", "torch.onnx.export (effgrasp/export.py) builds and writes the graph with it"),
-    "onnxscript": ("torch", "torch.onnx's exporter (effgrasp/export.py) imports it"),
+    "imagecodecs": ("tifffile", "decodes Jacquard's LZW-compressed depth TIFFs",
+                    "from effgrasp.data.files import read_depth_tiff; read_depth_tiff(Path(sys.argv[1]))"),
+    "onnx": ("torch", "torch.onnx.export (effgrasp/export.py) builds and writes the graph with it",
+             "from effgrasp.export import export_onnx; from effgrasp.models.baselines import GGCNN2; "
+             "export_onnx(GGCNN2(in_channels=1).eval(), Path(sys.argv[1]).with_suffix('.onnx'), 1, 32)"),
 }
 
 
@@ -55,9 +67,7 @@ def test_every_runtime_dependency_is_used():
             assert text in (REPO / conf).read_text(), f"{dist}: {conf} no longer mentions {text}"
             continue
         if dist in BACKENDS:
-            consumer, _ = BACKENDS[dist]
-            assert consumer in imported, f"{dist} is kept for {consumer}, which the package no longer imports"
-            continue
+            continue  # test_backend_is_what_its_use_needs runs the use with and without it
         unused.append(dist)
     assert not unused, f"runtime dependencies the package does not use: {unused}"
 
@@ -70,3 +80,25 @@ def test_jacquard_depth_needs_imagecodecs(data_root):
     with tifffile.TiffFile(path) as tif:
         assert tif.pages[0].compression == tifffile.COMPRESSION.LZW
         assert tif.asarray().dtype.kind == "f"
+
+
+def run_use(script: str, argument: Path, hidden: str | None) -> subprocess.CompletedProcess:
+    """Run ``script`` in a child Python (``sys``, ``Path`` imported), with the module ``hidden`` unimportable."""
+    block = f"sys.modules[{hidden!r}] = None; " if hidden else ""
+    code = f"import sys; {block}from pathlib import Path; {script}"
+    return subprocess.run([sys.executable, "-c", code, str(argument)], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+
+
+@pytest.mark.parametrize("dist", sorted(BACKENDS))
+def test_backend_is_what_its_use_needs(dist, tmp_path):
+    """The use named for a backend works, and stops working when the backend cannot be imported."""
+    consumer, use, script = BACKENDS[dist]
+    assert consumer in imported_top_level_modules(), f"{dist} is kept for {consumer}, which the package does not import"
+    sample = tmp_path / "depth.tiff"
+    tifffile.imwrite(sample, np.full((8, 8), 0.6, np.float32), compression="lzw")  # as Jacquard stores depth
+    with_it = run_use(script, sample, hidden=None)
+    assert with_it.returncode == 0, with_it.stderr[-2000:]
+    without = run_use(script, sample, hidden=dist)
+    assert without.returncode != 0, f"{dist}: {use} works without it"
+    assert dist in without.stderr, without.stderr[-2000:]
