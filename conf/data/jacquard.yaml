@@ -17,6 +17,9 @@ batch_size: 8
 num_workers: 0
 photometric: true  # with augment: rgb brightness/contrast/hue, depth noise and holes
 depth_norm: mean  # depth channel: mean = clip(d - mean(d), ±1) (GG-CNN, the paper); table = relative to the fitted table (view-robust)
+mix_root: null  # synthetic scenes mixed into the train batches (effgrasp/data/mixing.py), e.g. data/synthetic-randomized/train
+mix_fraction: 0.5  # their share of each training epoch
+mix_depth: stereo  # which depth file of the scenes is read
 augment: false
 cache: memory
 cache_dir: null

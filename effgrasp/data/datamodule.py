@@ -22,15 +22,17 @@ from :class:`EpochSampler` so that augmentation is reproducible in any worker: L
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+from torch.utils.data import DataLoader, Dataset, Sampler
 
+from effgrasp.data.mixing import MixedDataset, MixedEpochSampler, synthetic_count
 from effgrasp.data.sample import SPLIT_KINDS
+from effgrasp.data.samplers import DistributedEpochSampler, EpochSampler
 
 PARTS = ("train", "val", "test", "all")
 
@@ -42,73 +44,6 @@ def collate_grasps(items: Sequence[dict]) -> dict:
     batch["polygons"] = [item["polygons"] for item in items]
     batch["index"] = torch.tensor([int(item["index"]) for item in items], dtype=torch.int64)
     return batch
-
-
-class EpochSampler(Sampler):
-    """Yields ``(epoch, index)`` keys over ``indices``; shuffled by ``(seed, epoch)`` when ``shuffle``."""
-
-    def __init__(self, indices: Sequence[int], shuffle: bool = False, seed: int = 0) -> None:
-        self.indices = list(indices)
-        self.shuffle = shuffle
-        self.seed = seed
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        order = self.indices
-        if self.shuffle:
-            permutation = np.random.default_rng([self.seed, self.epoch]).permutation(len(order))
-            order = [order[k] for k in permutation]
-        return iter([(self.epoch, index) for index in order])
-
-
-class DistributedEpochSampler(DistributedSampler):
-    """`EpochSampler`'s keys dealt to ``num_replicas`` processes: rank ``r`` takes keys ``r, r + R, ...``.
-
-    Built by `GraspDataModule.loader` when its trainer runs several processes (DDP). Being a
-    ``DistributedSampler``, Lightning uses it as it is instead of wrapping the `EpochSampler` in its
-    ``DistributedSamplerWrapper``, which pads every part, val and test included, to a multiple of the
-    number of processes by repeating samples: a sum-reduced metric would count those twice.
-
-    ``pad=True`` (training) repeats the first keys so that every rank draws the same number (DDP needs
-    equal step counts); ``pad=False`` (val / test) draws every key exactly once over all ranks, so the
-    sum-reduced metric counts each sample once (ranks may then hold one key more or less).
-    """
-
-    def __init__(self, indices: Sequence[int], num_replicas: int, rank: int, shuffle: bool = False,
-                 seed: int = 0, pad: bool = False) -> None:
-        if not 0 <= rank < num_replicas:
-            raise ValueError(f"rank must be in [0, {num_replicas}), got {rank}")
-        self.keys = EpochSampler(indices, shuffle=shuffle, seed=seed)
-        self.num_replicas = int(num_replicas)
-        self.rank = int(rank)
-        self.shuffle = shuffle
-        self.seed = seed
-        self.pad = pad
-        self.drop_last = False
-        self.epoch = 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-        self.keys.set_epoch(epoch)
-
-    def _total(self) -> int:
-        n = len(self.keys)
-        return math.ceil(n / self.num_replicas) * self.num_replicas if self.pad else n
-
-    def __len__(self) -> int:
-        return len(range(self.rank, self._total(), self.num_replicas))
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        keys = list(self.keys)
-        while len(keys) < self._total():
-            keys += keys[: self._total() - len(keys)]
-        return iter(keys[self.rank : self._total() : self.num_replicas])
 
 
 def _deal(units: list, n_folds: int, fold: int) -> tuple[list, list]:
@@ -180,6 +115,9 @@ class GraspDataModule(L.LightningDataModule):
         test_root: optional folder of separate test data (same format); see the module docstring.
         depth_norm: the depth channel's normalisation, ``"mean"`` (GG-CNN's) or ``"table"`` (view-robust),
             :mod:`effgrasp.data.depth_norm`; checkpoints record it.
+        mix_root, mix_fraction, mix_depth: synthetic scenes (a folder of ``effgrasp-synth`` output, read with
+            their ``mix_depth`` depth file) mixed into the train loader as ``mix_fraction`` of each epoch
+            (:mod:`effgrasp.data.mixing`); ``None``: no mixing.  Val and test never mix.
     """
 
     def __init__(
@@ -202,6 +140,9 @@ class GraspDataModule(L.LightningDataModule):
         test_root: str | Path | None = None,
         photometric: bool = True,
         depth_norm: str = "mean",
+        mix_root: str | Path | None = None,
+        mix_fraction: float = 0.5,
+        mix_depth: str = "stereo",
     ) -> None:
         super().__init__()
         if split not in SPLIT_KINDS:
@@ -221,6 +162,12 @@ class GraspDataModule(L.LightningDataModule):
         self.augment = augment
         self.photometric = photometric
         self.depth_norm = depth_norm
+        self.mix_root = mix_root
+        self.mix_fraction = float(mix_fraction)
+        self.mix_depth = mix_depth
+        self._mix_dataset: Dataset | None = None
+        if mix_root is not None:
+            synthetic_count(1, self.mix_fraction)  # checks the fraction before any data is read
         self.cache = cache
         self.cache_dir = cache_dir
         self.test_root = test_root
@@ -273,6 +220,18 @@ class GraspDataModule(L.LightningDataModule):
         return self._test_dataset
 
     @property
+    def mix_dataset(self) -> Dataset:
+        """The synthetic reader over ``mix_root`` (augmented like the train part), built on first use."""
+        if self._mix_dataset is None:
+            from effgrasp.data.jacquard import JacquardDataset
+
+            self._mix_dataset = JacquardDataset(
+                root=self.mix_root, output_size=self.output_size, modality=self.modality,
+                representation=self.representation, augment=True, cache=self.cache, cache_dir=self.cache_dir,
+                seed=self.seed, depth=self.mix_depth, photometric=self.photometric, depth_norm=self.depth_norm)
+        return self._mix_dataset
+
+    @property
     def train_dataset(self) -> Dataset:
         """The reader with ``augment=self.augment`` (train)."""
         return self._dataset(self.augment)
@@ -320,8 +279,16 @@ class GraspDataModule(L.LightningDataModule):
             dataset = self.eval_dataset
         trainer = getattr(self, "trainer", None)
         world_size = int(getattr(trainer, "world_size", 1) or 1) if trainer is not None else 1
-        if world_size > 1:
-            sampler: Sampler = DistributedEpochSampler(self.indices[part], num_replicas=world_size,
+        if training and self.mix_root is not None:
+            if world_size > 1:
+                raise ValueError("data.mix_root: mixing synthetic scenes is not supported with several processes")
+            offset, mix = len(dataset), self.mix_dataset
+            dataset = MixedDataset(dataset, mix, offset)
+            sampler: Sampler = MixedEpochSampler(self.indices[part], offset, len(mix),
+                                                 synthetic_count(len(self.indices[part]), self.mix_fraction),
+                                                 seed=self.seed)
+        elif world_size > 1:
+            sampler = DistributedEpochSampler(self.indices[part], num_replicas=world_size,
                                                        rank=int(trainer.global_rank), shuffle=training,
                                                        seed=self.seed, pad=training)
         else:
