@@ -38,7 +38,7 @@ def run_command(arm: str, fold: int, args: argparse.Namespace, run_dir: Path) ->
         f"paths.output_dir={run_dir}", *args.extra,
     ]
     if arm == "finetune":
-        command.append(f"init_from={args.init}")
+        command += [f"init_from={args.init}", *args.finetune_extra]
     return command
 
 
@@ -57,7 +57,7 @@ def arm_figures(metrics: dict[str, Any]) -> dict[str, Any]:
 def run_fold(fold: int, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """Both arms of one fold, side by side (reusing finished runs); their figures."""
     jobs = {}
-    for arm in ARMS:
+    for arm in args.arms:
         run_dir = args.work / f"fold{fold}" / arm
         if not (run_dir / "metrics.json").exists():
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -72,7 +72,7 @@ def run_fold(fold: int, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
             raise RuntimeError(f"fold {fold} {arm}: effgrasp-train failed (rc {process.returncode}); "
                                f"see {args.work / f'fold{fold}' / arm / 'stdout.log'}")
     return {arm: arm_figures(json.loads((args.work / f"fold{fold}" / arm / "metrics.json").read_text()))
-            for arm in ARMS}
+            for arm in args.arms}
 
 
 def pooled(results: dict[int, dict[str, dict[str, Any]]], arm: str) -> dict[str, Any]:
@@ -83,21 +83,30 @@ def pooled(results: dict[int, dict[str, dict[str, Any]]], arm: str) -> dict[str,
 
 
 def table(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespace) -> str:
-    """The markdown table of the sweep."""
+    """The markdown table of the sweep: per fold and arm val and test top-1 with counts; pooled test top-1
+    with its Wilson 95 % interval."""
+    from effgrasp.metrics import rate_with_interval
+
+    recipe = f" with `{' '.join(args.finetune_extra)}`" if args.finetune_extra else ""
     lines = [f"`data={args.data}` object-wise folds, `{args.model}` `{args.modality}` at {args.output_size}², "
-             f"{args.budget_min} min per run, {args.threads} thread(s), seed {args.seed}; "
-             f"fine-tuned from `{args.init}`.", "",
-             "| fold | train / val / test images | fine-tuned val | fine-tuned test | scratch val | scratch test |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             f"{args.budget_min} min per run, {args.threads} thread(s), seed {args.seed}"
+             f"{'; both arms: `' + ' '.join(args.extra) + '`' if args.extra else ''}; "
+             f"fine-tuned from `{args.init}`{recipe}.", "",
+             "| fold | train / val / test images | " + " | ".join(f"{a} val | {a} test" for a in args.arms) + " |",
+             "| --- | --- |" + " --- | --- |" * len(args.arms)]
+
     def cell(figures: dict[str, Any], part: str) -> str:
         return f"{figures[part + '_acc']:.1%} ({figures[part + '_correct']}/{figures[part + '_n']})"
 
     for fold, arms in sorted(results.items()):
-        f, s = arms["finetune"], arms["scratch"]
-        lines.append(f"| {fold} | {f['train_n']} / {f['val_n']} / {f['test_n']} | {cell(f, 'val')} | "
-                     f"{cell(f, 'test')} | {cell(s, 'val')} | {cell(s, 'test')} |")
-    f, s = pooled(results, "finetune"), pooled(results, "scratch")
-    lines.append(f"| pooled test | | | **{cell(f, 'test')}** | | **{cell(s, 'test')}** |")
+        first = arms[args.arms[0]]
+        cells = " | ".join(f"{cell(arms[a], 'val')} | {cell(arms[a], 'test')}" for a in args.arms)
+        lines.append(f"| {fold} | {first['train_n']} / {first['val_n']} / {first['test_n']} | {cells} |")
+    pooled_cells = []
+    for arm in args.arms:
+        figures = pooled(results, arm)
+        pooled_cells.append(f" | **{rate_with_interval(figures['test_correct'], figures['test_n'])}**")
+    lines.append("| pooled test | |" + "".join(pooled_cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -115,6 +124,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads of each run")
     parser.add_argument("--extra", nargs="*", default=[], help="more effgrasp-train overrides, both arms")
+    parser.add_argument("--finetune-extra", nargs="*", default=[],
+                        help="overrides of the fine-tune arm only (a recipe: data.mix_root=..., freeze=encoder ...)")
+    parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS, help="which arms to run")
     parser.add_argument("--work", type=Path, default=Path("outputs/finetune_vs_scratch"))
     args = parser.parse_args(argv)
     args.root, args.init, args.work = args.root.resolve(), args.init.resolve(), args.work.resolve()
@@ -128,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         results[fold] = run_fold(fold, args)
         text = table(results, args)
         (args.work / "finetune_vs_scratch.md").write_text(text)
-        payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in ARMS},
+        payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in args.arms},
                    "settings": {k: str(v) for k, v in vars(args).items()}}
         (args.work / "finetune_vs_scratch.json").write_text(json.dumps(payload, indent=2))
         print(text, flush=True)
