@@ -22,7 +22,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from effgrasp.checks import check_train_config
+from effgrasp.checks import check_crop_size, check_train_config
 from effgrasp.config import (
     CONF_DIR,
     git_commit,
@@ -101,6 +101,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     representation = instantiate(info["representation"])
     data_cfg = data_config_for(cfg.data, info.get("data", {}), split)
     datamodule = instantiate(data_cfg, representation=representation)
+    check_crop_size(datamodule)
     module = GraspModule(net=net, **info.get("module", {}))
     module.run_info = info
     trainer = instantiate(cfg.trainer, logger=instantiate_group(cfg.get("logger")) or False,

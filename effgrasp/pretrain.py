@@ -170,7 +170,7 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
             log.info("resuming %s from its last checkpoint", run_dir)
             overrides.append("ckpt_path=last")
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            metrics = train(compose(config_name="train", overrides=overrides))
+            metrics = train(compose(config_name="train", overrides=overrides), overrides=overrides)
         selected = Path(metrics["checkpoint"] or run_dir / "checkpoints" / "last.ckpt")
         name = f"{args.model}-{modality}.ckpt"
         extra = {"command": command, "overrides": overrides, "metrics": metrics}
