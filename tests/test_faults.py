@@ -123,7 +123,9 @@ def test_sigkill_and_resume_matches_an_uninterrupted_run(synthetic_root, tmp_pat
         deadline = time.time() + 600
         while not last.is_file() and process.poll() is None and time.time() < deadline:
             time.sleep(0.05)
-        time.sleep(random.Random().uniform(0.0, 1.0))  # somewhere in epoch 1 (or later)
+        # somewhere in epoch 1 (or 2): an epoch is 5 tiny steps, so a longer wait would let a fast machine
+        # finish all 4 epochs before the kill
+        time.sleep(random.Random().uniform(0.0, 0.3))
         process.send_signal(signal.SIGKILL)
         rc = process.wait(timeout=60)
     finally:
