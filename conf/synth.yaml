@@ -48,8 +48,8 @@ randomization:
   table_finite: 0.7          # probability of a finite table (edges, floor, background) instead of the endless plane
   table_size: [0.3, 1.4]
   floor_drop: [0.3, 1.5]
-  wall: 0.5                 # probability of a wall beyond the far edge
-  wall_gap: [0.0, 0.8]
+  wall: 0.7                 # probability of a wall beyond the far edge
+  wall_gap: [0.0, 0.4]
   floor_clutter: [0, 4]
   objects: [1, 2]
   extent: [0.03, 0.15]
@@ -62,7 +62,8 @@ randomization:
   edge_dilate_px: [0, 2]
   holes: [0, 20]
   hole_radius_px: [1.0, 4.0]
-  kinect: 0.5               # probability of the structured-light (Kinect v1) sensor instead of the stereo one
+  kinect: 0.4               # probability of the structured-light (Kinect v1) sensor instead of the stereo one
+  clean_sensor: 0.25        # probability of no sensor model (the sensor file holds the perfect depth)
   kinect_noise_scale: [0.7, 1.5]
   flying: [0.2, 0.8]
   range_depth: 0.4          # probability that the sensor depth is written as Euclidean range, not z

@@ -111,11 +111,16 @@ def test_sensor_noise_only_on_valid_pixels_grows_with_distance_and_is_quantised(
 
 
 def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
+    checked = 0
     for directory in scenes:
         prefix = directory / f"0_{directory.name}_"
         perfect = tifffile.imread(f"{prefix}perfect_depth.tiff")
         stereo = tifffile.imread(f"{prefix}stereo_depth.tiff")
         scene = json.loads((directory / "scene.json").read_text())
+        if scene["randomization"]["sensor"]["kind"] == "clean":
+            assert np.array_equal(stereo, perfect) or scene["randomization"]["sensor"]["depth_as"] == "range"
+            continue  # no sensor model: the file is the perfect depth
+        checked += 1
         if scene["randomization"]["sensor"]["depth_as"] == "range":  # back to z through the camera's rays
             camera = Camera.from_dict(scene["camera"])
             stereo = stereo / range_factor(stereo.shape, camera.fx, camera.fy, camera.cx, camera.cy)
@@ -128,6 +133,7 @@ def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
         outline = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > cv2.erode(
             mask.astype(np.uint8), np.ones((3, 3), np.uint8))
         assert (~valid)[outline].mean() > 3 * (~valid)[~outline].mean()
+    assert checked >= 1
 
 
 def test_reader_inpaints_the_sensor_depth(scenes: list[Path]) -> None:
@@ -138,15 +144,18 @@ def test_reader_inpaints_the_sensor_depth(scenes: list[Path]) -> None:
     stereo = JacquardDataset(root, output_size=RES, modality="d", depth="stereo", cache=None)
     perfect = JacquardDataset(root, output_size=RES, modality="d", depth="perfect", cache=None)
     assert len(stereo) == 3
+    checked = 0
     for index, directory in enumerate(sorted(scenes)):
         scene = json.loads((directory / "scene.json").read_text())
-        if scene["randomization"]["sensor"]["depth_as"] == "range":
-            continue  # range and z differ by design
+        if scene["randomization"]["sensor"]["depth_as"] == "range" or scene["randomization"]["sensor"]["kind"] == "clean":
+            continue  # range and z differ by design; a clean sensor has no hole
         holes = tifffile.imread(directory / f"0_{directory.name}_stereo_depth.tiff") == 0
         filled, truth = stereo.read(index).depth, perfect.read(index).depth
         assert holes.any() and (filled > 0).all() and np.isfinite(filled).all()
         assert np.median(np.abs(filled - truth)[holes]) < 0.01
         assert np.median(np.abs(filled - truth)[~holes]) < 0.005
+        checked += 1
+    assert checked >= 1
 
 
 def test_camera_scale_changes_object_size_in_pixels(tmp_path: Path) -> None:
@@ -187,7 +196,7 @@ def test_drawn_views_tables_and_sensors_cover_their_ranges() -> None:
     assert 0.55 < len(finite) / len(drawn) < 0.85  # table_finite = 0.7
     assert all(0.3 <= t["drop"] <= 1.5 for t in finite)
     kinds = {d["sensor"]["kind"] for d in drawn} | {d["sensor"]["depth_as"] for d in drawn}
-    assert kinds == {"kinect", "stereo", "range", "z"}
+    assert kinds == {"kinect", "stereo", "clean", "range", "z"}
 
 
 def test_labels_on_objects_and_fingers_free_under_tilt(tmp_path: Path) -> None:

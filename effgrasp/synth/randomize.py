@@ -49,7 +49,8 @@ class Randomization:
     ``hole_radius_px``; with probability ``kinect`` the structured-light model instead (:mod:`effgrasp.synth.sensors`:
     projector shadows, Nguyen et al.'s axial noise × ``kinect_noise_scale``, 1/8-pixel disparity steps, a
     ``flying`` fraction of edge pixels mixed between the surfaces), and with probability ``range_depth`` the
-    sensor depth written as Euclidean range instead of z.  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
+    sensor depth written as Euclidean range instead of z; with probability ``clean_sensor`` neither model (the
+    sensor file holds the perfect depth, as Jacquard's perfect-depth files do).  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
     texture instead of a plain colour), ``light_elevation_deg``, ``light_intensity`` (diffuse coefficient),
     ``ambient``, ``white_balance`` (gain per channel), ``gamma``, ``rgb_noise`` (σ, 0-255 scale).
     """
@@ -63,8 +64,8 @@ class Randomization:
     table_finite: float = 0.7
     table_size: Range = (0.3, 1.4)
     floor_drop: Range = (0.3, 1.5)
-    wall: float = 0.5
-    wall_gap: Range = (0.0, 0.8)
+    wall: float = 0.7
+    wall_gap: Range = (0.0, 0.4)
     floor_clutter: Range = (0, 4)
     objects: Range = (1, 2)
     extent: Range = (0.03, 0.15)
@@ -77,7 +78,8 @@ class Randomization:
     edge_dilate_px: Range = (0, 2)
     holes: Range = (0, 20)
     hole_radius_px: Range = (1.0, 4.0)
-    kinect: float = 0.5
+    kinect: float = 0.4
+    clean_sensor: float = 0.25
     kinect_noise_scale: Range = (0.7, 1.5)
     flying: Range = (0.2, 0.8)
     range_depth: float = 0.4
@@ -156,6 +158,13 @@ def finite_table(rng: np.random.Generator, ranges: Randomization, margin: float,
             "background": background, "floor_rgba": [float(v) for v in rng.uniform(0.15, 0.8, size=3)] + [1.0]}
 
 
+def sensor_kind(rng: np.random.Generator, ranges: Randomization) -> str:
+    """``"clean"`` (probability ``clean_sensor``), else ``"kinect"`` (``kinect``) or ``"stereo"``."""
+    if rng.random() < ranges.clean_sensor:
+        return "clean"
+    return "kinect" if rng.random() < ranges.kinect else "stereo"
+
+
 def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str, Any]:
     """One scene's randomised values (plain data, what ``scene.json`` stores under ``"randomization"``).
 
@@ -200,7 +209,7 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
               "quant_step2": _uniform(rng, ranges.quant_step2), "edge_drop": _uniform(rng, ranges.edge_drop),
               "edge_dilate_px": _integer(rng, ranges.edge_dilate_px), "holes": _integer(rng, ranges.holes),
               "hole_radius_px": _uniform(rng, ranges.hole_radius_px) * zoom, "edge_jump_m": 0.004,
-              "edge_rel": 0.01, "kind": "kinect" if rng.random() < ranges.kinect else "stereo",
+              "edge_rel": 0.01, "kind": sensor_kind(rng, ranges),
               "depth_as": "range" if rng.random() < ranges.range_depth else "z",
               "kinect_noise_scale": _uniform(rng, ranges.kinect_noise_scale), "flying": _uniform(rng, ranges.flying),
               "projector_side": 1 if rng.random() < 0.5 else -1}

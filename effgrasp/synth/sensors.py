@@ -1,7 +1,7 @@
 """Sensor models applied to a rendered scene: the noisy depth written as ``0_<id>_stereo_depth.tiff``
 (:func:`sensor_depth`) and the camera's colour response (:func:`camera_rgb`).
 
-Two depth sensors, drawn per scene (``sensor["kind"]``):
+Depth sensors, drawn per scene (``sensor["kind"]``; ``clean`` writes the perfect depth unchanged):
 
 - ``stereo`` (the model in :mod:`effgrasp.synth.randomize`'s doc): noise growing with z², quantisation, edge
   dropouts and random holes;
@@ -99,6 +99,9 @@ def sensor_depth(depth: np.ndarray, sensor: dict[str, Any], rng: np.random.Gener
     if (kind == "kinect" or depth_as == "range") and intrinsics is None:
         raise ValueError(f"sensor kind {kind!r} / depth_as {depth_as!r} needs the camera intrinsics")
     z = depth.astype(np.float32)
+    if kind == "clean":
+        out = z.copy()
+        return out * range_factor(z.shape, *intrinsics) if depth_as == "range" else out
     if kind == "kinect":
         noisy = kinect_noise(z, sensor, rng)
         shadow = projector_shadow(z, intrinsics[0], int(sensor.get("projector_side", 1)))
