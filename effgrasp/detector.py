@@ -17,12 +17,12 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 2. the eval transform of training (`effgrasp.data.transforms.SampleTransform`, ``augment=False``): a centre
    square crop resized to the network input ``S × S``. Its side is ``crop_size`` when given, else, with
    ``rescale="auto"``, intrinsics, depth and a checkpoint that records its training pixel scale, the side
-   at which objects on the table appear at the training scale (see `scale_aware_crop`), else the shorter
-   image side.
+   at which objects on the table appear at the training scale (see `effgrasp.camera.scale_aware_crop`),
+   else the shorter image side.
 3. the network, once prepared with `effgrasp.precision.prepare_net`, run by `effgrasp.precision.run_net`
    (channels_last, this hardware's default precision; ``precision=`` overrides), fp32 maps out.
 4. `effgrasp.representation.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
-5. with ``intrinsics`` and ``depth``: the metric fields (`metric_grasp`).
+5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`).
 
 Conventions (DESIGN.md, "Precision, weights and the camera frame"):
 
@@ -42,7 +42,7 @@ Conventions (DESIGN.md, "Precision, weights and the camera frame"):
 
 Intrinsics: a dict (or any object with attributes) ``fx, fy, cx, cy`` in pixels of the image passed, a
 3×3 K matrix (``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``), a sequence ``(fx, fy, cx, cy)``, or a camera
-file (`load_camera_file`). Bad input raises `effgrasp.errors.InputError` with a one-line message.
+file (`effgrasp.camera.load_camera_file`). Bad input raises `effgrasp.errors.InputError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ import math
 import numbers
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,10 +61,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from effgrasp.camera import Intrinsics, metric_grasp, parse_intrinsics, plane_depth, scale_aware_crop
 from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import InputError
-from effgrasp.geometry import wrap_angle
+from effgrasp.geometry import Grasp
 from effgrasp.precision import canonical_precision, prepare_net, run_net
 from effgrasp.representation import decode
 
@@ -75,187 +76,6 @@ RUNTIMES = ("torch", "onnxruntime")
 # Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
 MAX_PLAUSIBLE_DEPTH_M = 20.0
 MIN_PLAUSIBLE_DEPTH_M = 0.02
-APPROACH = (0.0, 0.0, 1.0)
-
-
-# ----------------------------------------------------------------------------------------------- camera
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels of the image they belong to (pixel centres at integer coordinates)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802 - the usual name of the matrix
-        """The (3, 3) float64 camera matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-
-def parse_intrinsics(value: Any, what: str = "intrinsics") -> Intrinsics:
-    """`Intrinsics` from a dict / object with ``fx, fy, cx, cy``, a dict with ``K`` or ``camera``, a 3×3 K,
-    or a sequence ``(fx, fy, cx, cy)``.
-
-    Raises `InputError`: a K that is not 3×3 (or not ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``), a missing
-    key, a non-finite value, or a focal length ≤ 0.
-    """
-    if isinstance(value, Intrinsics):
-        fx, fy, cx, cy = value.fx, value.fy, value.cx, value.cy
-    elif isinstance(value, Mapping):
-        if "camera" in value and isinstance(value["camera"], Mapping):
-            return parse_intrinsics(value["camera"], what)
-        if "K" in value or "k" in value:
-            return parse_intrinsics(value.get("K", value.get("k")), what)
-        missing = [key for key in ("fx", "fy", "cx", "cy") if key not in value]
-        if missing:
-            raise InputError(f"{what}: missing {', '.join(missing)}; give fx, fy, cx, cy (pixels) or a 3x3 K")
-        fx, fy, cx, cy = (value[key] for key in ("fx", "fy", "cx", "cy"))
-    elif all(hasattr(value, key) for key in ("fx", "fy", "cx", "cy")):
-        fx, fy, cx, cy = (getattr(value, key) for key in ("fx", "fy", "cx", "cy"))
-    else:
-        try:
-            array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as err:
-            raise InputError(f"{what}: {value!r} is neither fx, fy, cx, cy nor a 3x3 K matrix") from err
-        if array.shape == (4,):
-            fx, fy, cx, cy = array.tolist()
-        elif array.shape != (3, 3):
-            raise InputError(f"{what}: K matrix has shape {array.shape}; expected 3x3 "
-                             "[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
-        else:
-            if not np.allclose(array[2], [0.0, 0.0, 1.0]) or abs(array[1, 0]) > 1e-9:
-                raise InputError(f"{what}: K's last row must be [0, 0, 1] and K[1][0] must be 0; got {array.tolist()}")
-            fx, fy, cx, cy = array[0, 0], array[1, 1], array[0, 2], array[1, 2]
-    try:
-        fx, fy, cx, cy = (float(v) for v in (fx, fy, cx, cy))
-    except (TypeError, ValueError) as err:
-        raise InputError(f"{what}: fx, fy, cx, cy must be numbers; got {(fx, fy, cx, cy)!r}") from err
-    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)):
-        raise InputError(f"{what}: fx, fy, cx, cy must be finite; got {(fx, fy, cx, cy)}")
-    if fx <= 0 or fy <= 0:
-        raise InputError(f"{what}: focal length must be positive (pixels); got fx={fx:g}, fy={fy:g}")
-    return Intrinsics(fx, fy, cx, cy)
-
-
-def load_camera_file(path: str | Path) -> tuple[Intrinsics, dict[str, Any]]:
-    """Intrinsics (and the file's other keys) from a camera file, YAML or JSON.
-
-    Format: ``fx, fy, cx, cy`` (pixels) at the top level, or ``K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``,
-    or either under a ``camera:`` key (so a synthetic scene's ``scene.json`` works as it is); optional
-    ``depth_scale`` (metres per stored depth unit). Returns ``(intrinsics, everything in the file)``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: camera file not found")
-    text = path.read_text()
-    try:
-        if path.suffix.lower() == ".json":
-            record = json.loads(text)
-        else:
-            import yaml
-
-            record = yaml.safe_load(text)
-    except Exception as err:  # noqa: BLE001 - any parse error is a bad file
-        raise InputError(f"{path}: camera file cannot be parsed ({type(err).__name__}: {err})") from err
-    if not isinstance(record, Mapping):
-        raise InputError(f"{path}: camera file must hold a mapping with fx, fy, cx, cy or K")
-    return parse_intrinsics(record, str(path)), dict(record)
-
-
-def back_project(u: float, v: float, z: float, intrinsics: Intrinsics) -> tuple[float, float, float]:
-    """The camera-frame point (metres, OpenCV frame) of pixel ``(u, v)`` at depth ``z`` metres."""
-    return ((u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, float(z))
-
-
-def window_depth(depth: np.ndarray, u: float, v: float, radius: int = 3) -> float | None:
-    """Median of the valid depths (finite, > 0) of ``depth`` in the ``(2 radius + 1)²`` window at ``(u, v)``.
-
-    ``depth``: ``(H, W)`` metres with holes as 0 / NaN / inf; ``(u, v)``: pixels (column, row), anywhere:
-    the window is clipped to the image. Returns None when the clipped window holds no valid depth, or when
-    it lies wholly outside the image (a grasp in the padded border of a crop larger than the image).
-    """
-    if not (math.isfinite(u) and math.isfinite(v)):
-        return None
-    height, width = depth.shape
-    col, row = int(round(u)), int(round(v))
-    top, bottom = max(row - radius, 0), min(row + radius + 1, height)
-    left, right = max(col - radius, 0), min(col + radius + 1, width)
-    if top >= bottom or left >= right:  # the window lies wholly outside the image
-        return None
-    patch = depth[top:bottom, left:right]
-    valid = patch[np.isfinite(patch) & (patch > 0)]
-    return float(np.median(valid)) if valid.size else None
-
-
-# ----------------------------------------------------------------------------------------------- grasps
-
-
-@dataclass(frozen=True)
-class Grasp:
-    """One grasp; pixel fields always, metric fields when depth and intrinsics were given (else None).
-
-    Attributes:
-        cx, cy: centre in pixels of the input image.
-        angle: radians in [-π/2, π/2), from the image x-axis toward image up (counter-clockwise as seen).
-        length_px: the opening (distance between the fingers), pixels.
-        jaw_px: the finger width, pixels.
-        score: the network's (smoothed) quality q at the centre.
-        position_m: ``(x, y, z)`` of the centre in the camera frame (OpenCV: x right, y down, z forward), m.
-        yaw: rotation about the camera's +z of the opening direction from the camera x-axis, radians in
-            [-π/2, π/2); ``yaw = -angle`` (mod π).
-        opening_m, jaw_m: ``length_px`` / ``jaw_px`` back-projected at the centre's depth, metres.
-        approach: unit vector (camera frame) along which the gripper moves in: ``(0, 0, 1)``.
-    """
-
-    cx: float
-    cy: float
-    angle: float
-    length_px: float
-    jaw_px: float
-    score: float
-    position_m: tuple[float, float, float] | None = None
-    yaw: float | None = None
-    opening_m: float | None = None
-    jaw_m: float | None = None
-    approach: tuple[float, float, float] | None = None
-
-    def to_record(self) -> dict[str, Any]:
-        """The JSON record `effgrasp-predict` writes: ``cx, cy, angle_deg, length_px, jaw_px, score`` and,
-        when known, ``position_m, yaw_deg, opening_m, jaw_m, approach``."""
-        record: dict[str, Any] = {"cx": self.cx, "cy": self.cy, "angle_deg": math.degrees(self.angle),
-                                  "length_px": self.length_px, "jaw_px": self.jaw_px, "score": self.score}
-        if self.position_m is not None:
-            record.update(position_m=list(self.position_m), yaw_deg=math.degrees(self.yaw),
-                          opening_m=self.opening_m, jaw_m=self.jaw_m, approach=list(self.approach))
-        return record
-
-    def as_dict(self) -> dict[str, Any]:
-        """All fields as a plain dict (radians, tuples)."""
-        return asdict(self)
-
-
-def metric_grasp(grasp: Grasp, depth: np.ndarray, intrinsics: Intrinsics, radius: int = 3) -> Grasp:
-    """``grasp`` with its metric fields filled in from ``depth`` (``(H, W)`` metres, holes 0/NaN) and
-    ``intrinsics`` (see the module doc for the formulas).
-
-    When the depth window at the grasp centre holds no valid depth (all holes, or the centre outside the
-    image) the grasp is returned as it is: its metric fields stay None, never a guessed depth.
-    """
-    z = window_depth(depth, grasp.cx, grasp.cy, radius)
-    if z is None:
-        return grasp
-    position = back_project(grasp.cx, grasp.cy, z, intrinsics)
-    c, s = math.cos(grasp.angle), math.sin(grasp.angle)
-    # Opening direction in the image (x right, y down) is (c, -s); the jaw direction (s, c).
-    opening = grasp.length_px * z * math.hypot(c / intrinsics.fx, s / intrinsics.fy)
-    jaw = grasp.jaw_px * z * math.hypot(s / intrinsics.fx, c / intrinsics.fy)
-    return Grasp(grasp.cx, grasp.cy, grasp.angle, grasp.length_px, grasp.jaw_px, grasp.score,
-                 position_m=position, yaw=wrap_angle(-grasp.angle), opening_m=opening, jaw_m=jaw,
-                 approach=APPROACH)
 
 
 # ----------------------------------------------------------------------------------------------- inputs
@@ -320,27 +140,6 @@ def as_depth(depth: Any, depth_scale: float = 1.0, what: str = "depth") -> np.nd
         raise InputError(f"{what}: median depth {median:.4f} m after depth_scale={depth_scale:g} is implausible; "
                          "depth stored in metres needs depth_scale=1 (0.001 is for millimetres)")
     return metres
-
-
-def plane_depth(depth: np.ndarray) -> float:
-    """The depth of the object plane (the table) in metres: the median of the valid depths of the frame.
-
-    Assumes a roughly top-down view in which the table covers most of the image.
-    """
-    return float(np.nanmedian(depth))
-
-
-def scale_aware_crop(output_size: int, pixel_scale_m: float, intrinsics: Intrinsics, plane_z: float) -> float:
-    """Side (input pixels) of the centre crop that shows objects at the training scale.
-
-    The input image has ``plane_z / f`` metres per pixel at the plane (``f = sqrt(fx fy)``); the network saw
-    ``pixel_scale_m`` metres per network pixel, so the crop spans ``output_size · pixel_scale_m`` metres:
-    ``output_size · pixel_scale_m · f / plane_z`` pixels. A side larger than the image is padded by
-    replicating the border (objects appear smaller in the net than in the image's pixels); a smaller one
-    sees only the image's centre.
-    """
-    focal = math.sqrt(intrinsics.fx * intrinsics.fy)
-    return output_size * pixel_scale_m * focal / plane_z
 
 
 def data_pixel_scale(data: Mapping[str, Any]) -> float | None:

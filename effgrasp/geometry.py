@@ -1,4 +1,4 @@
-"""Grasp rectangle geometry: grasp <-> polygon conversion, exact convex-polygon IoU, angle arithmetic.
+"""Grasp rectangle geometry: grasp <-> polygon conversion, exact convex-polygon IoU, angle arithmetic, `Grasp`.
 
 Conventions (see ``docs/design.md``, "Grasps in pixels"):
 
@@ -11,12 +11,15 @@ Conventions (see ``docs/design.md``, "Grasps in pixels"):
   (Cornell's edge convention), p1->p2 along the jaw.
 - Polygons are float tensors ``(..., K, 2)`` with ``[..., 0] = x`` and ``[..., 1] = y``.
 
-Everything is pure torch and batched; the IoU works in float64.
+Everything is pure torch and batched; the IoU works in float64. `Grasp` is one grasp as the detector
+reports it (pixel fields, and metric ones from `effgrasp.camera.metric_grasp`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -244,3 +247,47 @@ def pairwise_polygon_iou(a: torch.Tensor, b: torch.Tensor, chunk_pairs: int = 1 
     rows = max(1, chunk_pairs // m)
     parts = [polygon_iou(ta[i : i + rows, None], tb[None]) for i in range(0, n, rows)]
     return torch.cat(parts, dim=0)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One grasp; pixel fields always, metric fields when depth and intrinsics were given (else None).
+
+    Attributes:
+        cx, cy: centre in pixels of the input image.
+        angle: radians in [-π/2, π/2), from the image x-axis toward image up (counter-clockwise as seen).
+        length_px: the opening (distance between the fingers), pixels.
+        jaw_px: the finger width, pixels.
+        score: the network's (smoothed) quality q at the centre.
+        position_m: ``(x, y, z)`` of the centre in the camera frame (OpenCV: x right, y down, z forward), m.
+        yaw: rotation about the camera's +z of the opening direction from the camera x-axis, radians in
+            [-π/2, π/2); ``yaw = -angle`` (mod π).
+        opening_m, jaw_m: ``length_px`` / ``jaw_px`` back-projected at the centre's depth, metres.
+        approach: unit vector (camera frame) along which the gripper moves in: ``(0, 0, 1)``.
+    """
+
+    cx: float
+    cy: float
+    angle: float
+    length_px: float
+    jaw_px: float
+    score: float
+    position_m: tuple[float, float, float] | None = None
+    yaw: float | None = None
+    opening_m: float | None = None
+    jaw_m: float | None = None
+    approach: tuple[float, float, float] | None = None
+
+    def to_record(self) -> dict[str, Any]:
+        """The JSON record `effgrasp-predict` writes: ``cx, cy, angle_deg, length_px, jaw_px, score`` and,
+        when known, ``position_m, yaw_deg, opening_m, jaw_m, approach``."""
+        record: dict[str, Any] = {"cx": self.cx, "cy": self.cy, "angle_deg": math.degrees(self.angle),
+                                  "length_px": self.length_px, "jaw_px": self.jaw_px, "score": self.score}
+        if self.position_m is not None:
+            record.update(position_m=list(self.position_m), yaw_deg=math.degrees(self.yaw),
+                          opening_m=self.opening_m, jaw_m=self.jaw_m, approach=list(self.approach))
+        return record
+
+    def as_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (radians, tuples)."""
+        return asdict(self)

@@ -57,6 +57,7 @@ import numpy as np
 import tifffile
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from effgrasp.camera import Intrinsics, load_camera_file, parse_intrinsics
 from effgrasp.checks import _check, _int_at_least, check_predict_config, image_header_shape
 from effgrasp.config import CONF_DIR, run_entry_point
 from effgrasp.detector import (
@@ -64,12 +65,9 @@ from effgrasp.detector import (
     RUNTIMES,
     Detection,
     GraspDetector,
-    Intrinsics,
     as_depth,
     as_rgb,
     check_depth_scale,
-    load_camera_file,
-    parse_intrinsics,
 )
 from effgrasp.errors import InputError
 from effgrasp.viz import draw_grasps, save_maps

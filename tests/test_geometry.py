@@ -283,7 +283,8 @@ def test_wrap_angle_keeps_float32_and_the_guard_in_float32() -> None:
 
 def test_detector_yaw_uses_the_guarded_wrap() -> None:
     """A grasp angle one ulp above +pi/2 (-angle rounds past -pi/2): the yaw stays in [-pi/2, pi/2)."""
-    from effgrasp.detector import Grasp, Intrinsics, metric_grasp
+    from effgrasp.camera import Intrinsics, metric_grasp
+    from effgrasp.geometry import Grasp
 
     depth = np.full((8, 8), 0.5, np.float32)
     grasp = metric_grasp(Grasp(4.0, 4.0, -BELOW_MINUS_HALF_PI, 10.0, 4.0, 1.0), depth, Intrinsics(100, 100, 4, 4))
