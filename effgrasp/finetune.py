@@ -66,8 +66,9 @@ def _overridden(overrides: list[str], key: str) -> list[str]:
 
 
 def init_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
-    """``cfg`` with ``model`` and ``data.modality`` taken from the ``init_from`` checkpoint, where the
-    command-line ``overrides`` (``effgrasp.config.task_overrides()``) do not set them.
+    """``cfg`` with ``model``, ``data.modality`` and ``data.depth_norm`` taken from the ``init_from`` checkpoint,
+    where the command-line ``overrides`` (``effgrasp.config.task_overrides()``) do not set them (a checkpoint
+    from before ``depth_norm`` existed gives ``mean``).
 
     - ``model=NAME`` on the command line: the composed ``cfg.model`` is kept as it is;
     - ``model.KEY=VALUE`` only: the checkpoint's model config with those keys taken from ``cfg.model``;
@@ -88,6 +89,9 @@ def init_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
         modality_set = bool(_overridden(overrides, "data.modality")) or "modality" not in saved.get("data", {})
         if not modality_set:
             cfg.data.modality = saved["data"]["modality"]
+        # the depth channel's normalisation is part of what the weights compute: the checkpoint's, unless given
+        if not _overridden(overrides, "data.depth_norm"):
+            cfg.data.depth_norm = saved.get("data", {}).get("depth_norm", "mean")
         if "model" in saved and "model" not in _overridden(overrides, "model"):
             model = OmegaConf.create(saved["model"])
             for key in _overridden(overrides, "model"):
@@ -97,7 +101,8 @@ def init_config(cfg: DictConfig, overrides: list[str]) -> DictConfig:
 
                 model.in_channels = modality_channels(str(cfg.data.modality))
             cfg.model = model
-    log.info("init_from=%s: model %s, modality %s", path, cfg.model.get("_target_"), cfg.data.modality)
+    log.info("init_from=%s: model %s, modality %s, depth_norm %s", path, cfg.model.get("_target_"),
+             cfg.data.modality, cfg.data.get("depth_norm"))
     return cfg
 
 

@@ -121,7 +121,7 @@ def implied_overrides(cfg: DictConfig) -> list[str]:
 
     ``"model"`` when ``cfg.model`` differs in any key from the composed default's (the caller's model is
     then kept whole, as ``model=NAME`` on the command line keeps it), ``"data.modality"`` when the modality
-    differs from the default's. A choice equal to the default cannot be told from no choice: the checkpoint's
+    differs from the default's, and ``"data.depth_norm"`` alike. A choice equal to the default cannot be told from no choice: the checkpoint's
     value is used; pass ``train(cfg, overrides=[...])`` to say exactly what was chosen.
     """
     defaults = composed_defaults()
@@ -132,8 +132,9 @@ def implied_overrides(cfg: DictConfig) -> list[str]:
     implied = []
     if OmegaConf.to_container(cfg.model, resolve=False) != OmegaConf.to_container(defaults.model, resolve=False):
         implied.append("model")
-    if cfg.data.get("modality") != defaults.data.get("modality"):
-        implied.append("data.modality")
+    for key in ("modality", "depth_norm"):
+        if cfg.data.get(key) != defaults.data.get(key):
+            implied.append(f"data.{key}")
     return implied
 
 

@@ -87,3 +87,24 @@ def test_holes_and_a_tiny_map_do_not_break_the_fit() -> None:
     depth[:, :20] = 0.0
     assert np.isfinite(table_relative(depth)).all()
     assert np.isfinite(table_relative(np.zeros((8, 8), np.float32))).all()
+
+
+def test_init_from_takes_the_checkpoints_depth_norm_unless_given(tmp_path) -> None:
+    """A fine-tune of a ``table`` checkpoint normalises as its weights expect; the command line still wins."""
+    import torch
+    from omegaconf import OmegaConf
+
+    from effgrasp.finetune import init_config
+
+    checkpoint = tmp_path / "table.ckpt"
+    torch.save({"state_dict": {}, "effgrasp": {"data": {"modality": "d", "depth_norm": "table"},
+                                               "model": {"_target_": "x.Net", "in_channels": 1}}}, checkpoint)
+    old = tmp_path / "old.ckpt"
+    torch.save({"state_dict": {}, "effgrasp": {"data": {"modality": "d"}, "model": {"_target_": "x.Net"}}}, old)
+    cfg = OmegaConf.create({"init_from": str(checkpoint), "data": {"modality": "d", "depth_norm": "mean"},
+                            "model": {"_target_": "y.Net"}})
+    assert init_config(cfg, []).data.depth_norm == "table"
+    assert init_config(cfg, ["data.depth_norm=mean"]).data.depth_norm == "mean"
+    cfg.init_from = str(old)
+    cfg.data.depth_norm = "table"
+    assert init_config(cfg, []).data.depth_norm == "mean"  # a checkpoint from before depth_norm: mean
