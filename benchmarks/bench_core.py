@@ -25,9 +25,10 @@ import shapely
 import torch
 from scipy import ndimage
 
+from effgrasp.decoding import decode
 from effgrasp.geometry import grasps_to_polygons, polygon_iou, polygons_to_grasps
 from effgrasp.metrics import GraspSuccessRate
-from effgrasp.representation import decode, encode_gaussian, encode_rectangle
+from effgrasp.representation import encode_gaussian, encode_rectangle
 
 
 def _times_ms(fn: Callable[[], object], repeats: int) -> np.ndarray:

@@ -27,8 +27,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from effgrasp.decoding import decode  # noqa: E402
 from effgrasp.geometry import grasps_to_polygons  # noqa: E402
-from effgrasp.representation import decode, encode_gaussian  # noqa: E402
+from effgrasp.representation import encode_gaussian  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_all import wait_for_quiet  # noqa: E402, I001  (benchmarks/ is not a package)

@@ -15,7 +15,7 @@ Stages, each the median over ``repeats`` frames after one warm-up frame (spread:
   neighbours, `effgrasp.data.transforms.resample_depth`), input normalisation;
 - ``net``: `effgrasp.precision.run_net` (channels_last, this hardware's default precision), or the ONNX
   Runtime session;
-- ``decode``: `effgrasp.representation.decode` (k = 5);
+- ``decode``: `effgrasp.decoding.decode` (k = 5);
 - ``backproject``: the metric fields of the 5 grasps;
 - ``end to end``: the sum over each frame of the four after ``read`` (what one `detect` call costs);
 - ``with read``: the sum of all five.

@@ -6,7 +6,7 @@
   canvas and count pixels (IoU = intersection / union). Per image, 5 predictions (perturbed ground-truth
   grasps), all ground-truth polygons of the image at 300². Also the raster error: max |IoU_raster − IoU_exact|
   over all pairs, and how many success decisions differ.
-- Decode: ours (`effgrasp.representation.decode`, batch 8, 300², k=5) vs GG-CNN's ``post_process_output``
+- Decode: ours (`effgrasp.decoding.decode`, batch 8, 300², k=5) vs GG-CNN's ``post_process_output``
   + ``detect_grasps`` (``scipy.ndimage.gaussian_filter`` sigma 2 on q, angle and width, then
   ``skimage.feature.peak_local_max``), per image, on noisy Gaussian target maps of the real samples.
 
@@ -29,9 +29,10 @@ from skimage.draw import polygon as draw_polygon
 from skimage.feature import peak_local_max
 
 from effgrasp.data.cornell import CornellDataset
+from effgrasp.decoding import decode
 from effgrasp.geometry import grasps_to_polygons, pairwise_polygon_iou, polygons_to_grasps
 from effgrasp.metrics import grasp_success
-from effgrasp.representation import GaussianEncoder, decode
+from effgrasp.representation import GaussianEncoder
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_ROOT = Path(os.environ.get("EFFGRASP_DATA", REPO.parent / "shared" / "data")) / "cornell"

@@ -63,7 +63,7 @@ LIMITS = {
         "geometry/metrics (engineer \"core\"): clip all pairs of a batch in one call, or a NumPy path for small "
         "inputs."),
     "decode": (
-        "`effgrasp.representation.decode` (engineer \"core\"): per the profile below, the max-pool NMS "
+        "`effgrasp.decoding.decode` (engineer \"core\"): per the profile below, the max-pool NMS "
         "(aten::maximum), the separable blur as matrix products (bmm) and the peak gathering (index, nonzero, "
         "copies) on full 300² maps; the reference is scipy's C gaussian_filter + peak_local_max on the same maps."),
     "EffGraspNet GFLOP/s": (
@@ -117,7 +117,7 @@ def profile_top_ops(name: str) -> str | None:
 
         return _profile_table(lambda: [grasp_success(p, g) for p, g in zip(preds, gts, strict=True)])
     if name == "decode":
-        from effgrasp.representation import decode
+        from effgrasp.decoding import decode
 
         maps = {k: torch.rand(8, 1, 300, 300, generator=torch.Generator().manual_seed(0))
                 for k in ("q", "cos", "sin", "width")}

@@ -49,8 +49,7 @@ def train_overrides(cfg: DictConfig, run_dir: Path) -> list[str]:
 def save_figures(ckpt: str, data_dir: Path, run_dir: Path, count: int) -> list[Path]:
     """PNGs of input, predicted maps and top grasp for the first ``count`` test scenes."""
     from effgrasp.data.jacquard import JacquardDataset
-    from effgrasp.module import decode_settings
-    from effgrasp.representation import decode
+    from effgrasp.decoding import decode, decode_settings
     from effgrasp.viz import figure_maps
 
     net, info = load_checkpoint(ckpt)

@@ -21,7 +21,7 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
    else the shorter image side.
 3. the network, once prepared with `effgrasp.precision.prepare_net`, run by `effgrasp.precision.run_net`
    (channels_last, this hardware's default precision; ``precision=`` overrides), fp32 maps out.
-4. `effgrasp.representation.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
+4. `effgrasp.decoding.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
 5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`).
 
 Conventions (DESIGN.md, "Precision, weights and the camera frame"):
@@ -64,10 +64,10 @@ from torch import nn
 from effgrasp.camera import Intrinsics, metric_grasp, parse_intrinsics, plane_depth, scale_aware_crop
 from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
+from effgrasp.decoding import decode, decode_settings
 from effgrasp.errors import InputError
 from effgrasp.geometry import Grasp
 from effgrasp.precision import canonical_precision, prepare_net, run_net
-from effgrasp.representation import decode
 
 log = logging.getLogger("effgrasp.detector")
 
@@ -246,8 +246,6 @@ class GraspDetector:
         self.rescale = rescale
         self.crop_size = crop_size
         self.depth_window = int(depth_window)
-        from effgrasp.module import decode_settings
-
         module_cfg = self.info.get("module", {}) or {}
         self.max_width_px = float(module_cfg.get("max_width_px", 150.0))
         self.decode_settings = decode_settings(module_cfg)

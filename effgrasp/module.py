@@ -16,18 +16,10 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics import MeanMetric
 
+from effgrasp.decoding import decode
 from effgrasp.metrics import GraspSuccessRate
 from effgrasp.precision import float_maps, prepare_net, to_channels_last
-from effgrasp.representation import MAP_KEYS, decode
-
-# Decoder settings and their defaults, as `GraspModule` takes them and checkpoints save them.
-DECODE_DEFAULTS = {"min_distance": 10, "threshold": 0.1, "smooth_sigma": 2.0, "max_width_px": 150.0,
-                   "jaw_ratio": 0.5}
-
-
-def decode_settings(module_cfg: dict) -> dict:
-    """The `effgrasp.representation.decode` keyword arguments (less ``k``) of a saved module config."""
-    return {key: type(default)(module_cfg.get(key, default)) for key, default in DECODE_DEFAULTS.items()}
+from effgrasp.representation import MAP_KEYS
 
 
 def selection_score(acc: float, loss: float, n_images: int) -> float:
@@ -65,7 +57,7 @@ class GraspModule(L.LightningModule):
         max_width_px: the constant the encoder divided the width map by (pixels); the decoder
             multiplies by it. Must equal the representation's ``max_width_px``.
         top_k: grasps decoded per image for the top-k figure (top-1 is always the first).
-        min_distance, threshold, smooth_sigma: decoder settings (see `effgrasp.representation.decode`).
+        min_distance, threshold, smooth_sigma: decoder settings (see `effgrasp.decoding.decode`).
         jaw_ratio: predicted jaw = ``jaw_ratio`` × predicted opening (docs/design.md: 1/2).
         angle_threshold_deg, iou_threshold: the rectangle metric (30°, 0.25).
         beta: Smooth L1 transition point.

@@ -26,8 +26,9 @@ from effgrasp.data.transforms import (
     punch_holes,
     resample_depth,
 )
+from effgrasp.decoding import decode
 from effgrasp.geometry import angle_difference, polygons_to_grasps
-from effgrasp.representation import GaussianEncoder, decode
+from effgrasp.representation import GaussianEncoder
 
 
 def test_eval_crop_matches_cv2_resize_of_the_crop() -> None:

@@ -11,10 +11,11 @@ import pytest
 import torch
 
 from effgrasp.data.cornell import CornellDataset
+from effgrasp.decoding import decode
 from effgrasp.metrics import grasp_success
 from effgrasp.models.effgrasp import EffGraspNet
 from effgrasp.module import grasp_loss
-from effgrasp.representation import GaussianEncoder, decode
+from effgrasp.representation import GaussianEncoder
 
 
 @pytest.mark.parametrize("mdafn", [True])
