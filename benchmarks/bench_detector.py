@@ -12,7 +12,7 @@ Stages, each the median over ``repeats`` frames after one warm-up frame (spread:
 - ``read``: `effgrasp.predict.read_rgb_input` + `read_depth_input` of a 640×480 RGB PNG and a 16-bit
   millimetre depth PNG (with holes), as ``effgrasp-predict`` reads them;
 - ``preprocess``: validation, the eval crop/resize to 300² (depth holes resampled from their valid
-  neighbours, `effgrasp.data.transforms.resample_depth`), input normalisation;
+  neighbours, `effgrasp.data.depth.resample_depth`), input normalisation;
 - ``net``: `effgrasp.precision.run_net` (channels_last, this hardware's default precision), or the ONNX
   Runtime session;
 - ``decode``: `effgrasp.decoding.decode` (k = 5);

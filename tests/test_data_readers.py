@@ -14,7 +14,7 @@ import tifffile
 
 from effgrasp.data import DatasetError
 from effgrasp.data.cornell import CornellDataset
-from effgrasp.data.files import inpaint_depth, read_pcd_depth
+from effgrasp.data.files import read_pcd_depth
 from effgrasp.data.jacquard import JacquardDataset, jacquard_polygons
 from effgrasp.data.sample import network_input
 
@@ -213,17 +213,6 @@ def test_point_cloud_to_depth_the_ggcnn_way(tmp_path: Path, data_root: Path) -> 
     assert np.isfinite(raw.depth).all() and (raw.depth > 0).all()  # holes inpainted
     assert raw.depth[200, 300] == pytest.approx(0.7, rel=1e-4)
     assert 0.64 < raw.depth[200, 301] < 0.71  # a hole between two points gets a value between theirs
-
-
-def test_inpaint_fills_holes_of_a_smooth_ramp() -> None:
-    ramp = np.add.outer(np.linspace(0.5, 0.8, 60), np.linspace(0.0, 0.1, 80)).astype(np.float32)
-    holed = ramp.copy()
-    holed[20:24, 30:35] = np.nan
-    holed[40, 10:12] = 0.0
-    filled = inpaint_depth(holed)
-    keep = np.isfinite(holed) & (holed > 0)
-    np.testing.assert_allclose(filled[keep], ramp[keep], rtol=1e-5)
-    np.testing.assert_allclose(filled[~keep], ramp[~keep], atol=0.01)
 
 
 def test_cornell_object_runs_never_split_an_object(cornell: CornellDataset) -> None:

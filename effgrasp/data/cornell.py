@@ -34,7 +34,8 @@ import numpy as np
 
 from effgrasp.data import DatasetError
 from effgrasp.data.base import GraspDataset, Representation, SampleRecord, check_depth_shape, logger
-from effgrasp.data.files import inpaint_depth, read_depth_tiff, read_pcd_depth, read_rgb
+from effgrasp.data.depth import inpaint_depth
+from effgrasp.data.files import read_depth_tiff, read_pcd_depth, read_rgb
 from effgrasp.data.labels import read_cornell_rectangles
 
 RUN_THRESHOLD = 0.6
@@ -119,7 +120,7 @@ class CornellDataset(GraspDataset):
 
     Depth: the ``d.tiff`` when present, otherwise the point cloud ``pcdXXXX.txt`` converted the ggcnn way
     (:func:`effgrasp.data.files.read_pcd_depth`: Euclidean distance of each point, mm → m); holes (NaN/0)
-    are inpainted (:func:`effgrasp.data.files.inpaint_depth`).
+    are inpainted (:func:`effgrasp.data.depth.inpaint_depth`).
     ``stats``: ``images`` (kept), ``rectangles``, ``rectangles_dropped_nan``, ``files_with_nan``,
     ``images_without_rectangles`` (dropped), ``images_without_labels`` (RGB without ``cpos.txt``).
     """

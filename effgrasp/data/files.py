@@ -1,8 +1,8 @@
 """Decoding of the files the grasping datasets are distributed as, with errors that name the file.
 
 Every decoder raises :class:`effgrasp.data.DatasetError` (never returns ``None``) so that a damaged file is
-reported by name.  Depth maps are float32 metres; holes (NaN, inf, or values <= 0) are filled the ggcnn way
-(:func:`inpaint_depth`).
+reported by name.  Depth maps are float32 metres; holes (NaN, inf, or values <= 0) are filled by the
+readers the ggcnn way (:func:`effgrasp.data.depth.inpaint_depth`).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def read_pcd_depth(path: Path, shape: tuple[int, int] = CORNELL_SHAPE) -> np.nda
     distance from the camera, ``sqrt(x² + y² + z²)`` (the file is in millimetres, hence ``/ 1000``), at the
     flat pixel ``index`` of the ``shape`` image (row = index // W, column = index % W).  Header lines and
     lines that are not five numbers are skipped; pixels without a point stay 0 (holes, filled later by
-    :func:`inpaint_depth`).
+    :func:`effgrasp.data.depth.inpaint_depth`).
     """
     if not Path(path).exists():
         raise DatasetError(f"{path}: point cloud does not exist")
@@ -84,24 +84,3 @@ def read_pcd_depth(path: Path, shape: tuple[int, int] = CORNELL_SHAPE) -> np.nda
             raise DatasetError(f"{path}: point index outside the {shape[0]}x{shape[1]} image")
         depth[index] = np.sqrt((points[:, :3] ** 2).sum(axis=1)) / 1000.0
     return depth.reshape(shape).astype(np.float32)
-
-
-def inpaint_depth(depth: np.ndarray) -> np.ndarray:
-    """Fill holes (NaN, inf, <= 0) of an ``(H, W)`` float32 depth map in metres, the ggcnn way.
-
-    Pad by one pixel (reflect), scale by the largest absolute valid depth so values lie in [0, 1], run
-    ``cv2.inpaint`` (Navier-Stokes, radius 1) on the hole mask, unpad and scale back.  A map without holes
-    is returned unchanged (as float32); a map that is all holes becomes zeros.
-    """
-    depth = depth.astype(np.float32, copy=False)
-    holes = ~np.isfinite(depth) | (depth <= 0)
-    if not holes.any():
-        return depth
-    if holes.all():
-        return np.zeros_like(depth)
-    filled = np.where(holes, 0.0, depth).astype(np.float32)
-    padded = cv2.copyMakeBorder(filled, 1, 1, 1, 1, cv2.BORDER_DEFAULT)
-    mask = cv2.copyMakeBorder(holes.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_DEFAULT)
-    scale = float(np.abs(filled).max())
-    result = cv2.inpaint(padded / scale, mask, 1, cv2.INPAINT_NS)[1:-1, 1:-1] * scale
-    return result.astype(np.float32)

@@ -23,7 +23,8 @@ import torch
 
 from effgrasp.data import DatasetError
 from effgrasp.data.base import GraspDataset, Representation, SampleRecord, check_depth_shape, logger
-from effgrasp.data.files import inpaint_depth, read_depth_tiff, read_mask, read_rgb
+from effgrasp.data.depth import inpaint_depth
+from effgrasp.data.files import read_depth_tiff, read_mask, read_rgb
 from effgrasp.data.labels import read_jacquard_grasps
 from effgrasp.geometry import grasps_to_polygons
 

@@ -33,8 +33,8 @@ Depth and the object mask are mask-type targets (the colour jitter leaves them a
 mask is resampled as a 0..1 fraction and thresholded at ½.  The source → output matrix of the item is
 recovered from three reference keypoints that go through the same pipeline.  Then, with ``photometric``,
 depth gets Gaussian noise of ``depth_noise`` metres where it is valid (finite and > 0; albumentations'
-``GaussNoise`` clips float images to [0, 1], so :func:`add_depth_noise` draws it with OpenCV) and
-small rectangular holes set to 0 (:func:`punch_holes`), which :func:`effgrasp.data.files.inpaint_depth`
+``GaussNoise`` clips float images to [0, 1], so `effgrasp.data.depth.add_depth_noise` draws it with OpenCV)
+and small rectangular holes set to 0 (`effgrasp.data.depth.punch_holes`), which `effgrasp.data.depth`
 fills as the readers fill sensor holes — no NaN or 0 reaches the network.
 
 In both paths a grasp whose centre (the mean of its four vertices) falls outside the output image
@@ -59,10 +59,16 @@ import albumentations as A
 import cv2
 import numpy as np
 
-from effgrasp.data.files import inpaint_depth
+from effgrasp.data.depth import (
+    add_depth_noise,
+    fill_holes,
+    hole_free,
+    punch_holes,
+    resample_depth,
+    resample_image,
+)
 
 CROP_MODES = ("center", "gt_center")
-MAX_WINDOWED_HOLES = 32  # fill_holes inpaints each hole in its own window up to this many, else the whole map
 
 
 def crop_resize_matrix(
@@ -283,7 +289,7 @@ class SampleTransform:
         reduced_matrix, reduced_size = prescale_matrix(matrix, reference.shape[:2])
         warped: dict[str, np.ndarray | None] = {"rgb": None, "depth": None, "mask": None}
         if rgb is not None:
-            warped["rgb"] = _resample(rgb, reduced_matrix, reduced_size, size)
+            warped["rgb"] = resample_image(rgb, reduced_matrix, reduced_size, size)
         if depth is not None:
             warped["depth"] = resample_depth(depth, reduced_matrix, reduced_size, size)
         if mask is not None:
@@ -431,133 +437,7 @@ class SampleTransform:
     def _perturb(self, warped: dict, seeds: tuple[int, int, int]) -> None:
         """Depth part of the photometric step, in place on the ``(S, S)`` output: noise, holes, inpainting."""
         if warped["depth"] is not None:
-            all_valid = _all_valid(warped["depth"])
+            all_valid = hole_free(warped["depth"])
             depth = add_depth_noise(warped["depth"], self.depth_noise, seeds[1], all_valid)
             depth, boxes = punch_holes(depth, self.depth_holes, self.hole_size, seeds[2])
             warped["depth"] = fill_holes(depth, boxes=boxes if all_valid else None)
-
-
-def _resample(image: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
-              size: tuple[int, int]) -> np.ndarray:
-    """The eval resampling (:func:`prescale_matrix`'s area resize to ``reduced_size``, then a bilinear warp
-    by ``matrix`` with a replicated border) of an ``(H, W, ...)`` image to ``size`` ``(W, H)``."""
-    if reduced_size is not None:
-        image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
-    return cv2.warpAffine(image, matrix[:2], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def resample_depth(depth: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
-                   size: tuple[int, int]) -> np.ndarray:
-    """:func:`_resample` of an ``(H, W)`` float32 depth map in metres that may have holes (NaN, inf, <= 0).
-
-    A map without holes (what the readers give: they inpaint at the source scale) is resampled as it is.
-    Otherwise the holes get no weight: depth·valid and valid are resampled together and divided (each
-    output pixel is the interpolation of its *valid* source neighbours), and the output pixels with no valid
-    neighbour are inpainted at the output scale (:func:`fill_holes`).  That is what the detector feeds a raw
-    sensor frame through: ~15× cheaper than inpainting the whole 640 × 480 frame first, and the same
-    wherever the holes are isolated pixels (within the sensor's millimetres elsewhere).
-
-    Returns:
-        ``(H', W')`` float32 without holes (zeros when the map is all holes, as ``inpaint_depth``).
-    """
-    if _all_valid(depth):
-        return _resample(depth, matrix, reduced_size, size)
-    depth = depth.astype(np.float32, copy=False)
-    valid = (depth > 0) & (depth < np.inf)  # NaN compares False
-    weight = _resample(valid.view(np.uint8).astype(np.float32), matrix, reduced_size, size)
-    total = _resample(np.where(valid, depth, np.float32(0)), matrix, reduced_size, size)
-    resampled = np.divide(total, weight, out=np.zeros_like(weight), where=weight > 1e-3)
-    return fill_holes(resampled)
-
-
-def add_depth_noise(depth: np.ndarray, std: float, seed: int, all_valid: bool | None = None) -> np.ndarray:
-    """``depth + N(0, std²)`` where the depth is valid (finite and > 0); holes are left as they are.
-
-    Args:
-        depth: ``(H, W)`` float32 metres.
-        std: standard deviation, metres.
-        seed: seed of OpenCV's generator (which is per thread, so the result depends on the seed only).
-        all_valid: whether ``depth`` has no hole, when the caller knows (None: checked here).
-    Returns:
-        a new ``(H, W)`` float32 array.
-    """
-    noise = np.empty(depth.shape, np.float32)
-    cv2.setRNGSeed(int(seed) % 2**31)
-    cv2.randn(noise, 0.0, float(std))
-    if _all_valid(depth) if all_valid is None else all_valid:
-        return depth + noise
-    valid = np.isfinite(depth) & (depth > 0)
-    return np.where(valid, depth + noise, depth)
-
-
-def _all_valid(depth: np.ndarray) -> bool:
-    """Whether every pixel of ``depth`` is finite and > 0 (NaN propagates through ``min``)."""
-    low = depth.min()
-    return bool(np.isfinite(low) and low > 0)
-
-
-def punch_holes(depth: np.ndarray, max_holes: int, max_size: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """With probability ½, set 1..``max_holes`` random rectangles of side 2..``max_size`` px to 0.
-
-    The structured-light dropout of small patches (``CoarseDropout``'s job, drawn here with numpy so that
-    the boxes are known and the filling needs no connected-component search).
-
-    Args:
-        depth: ``(H, W)`` float32 metres (not modified).
-        max_holes: largest number of holes (0: none).
-        max_size: largest hole side, pixels.
-        seed: seed of the draw.
-    Returns:
-        ``(depth with the holes, boxes (K, 4) int64 of x0, y0, x1, y1 (exclusive))``.
-    """
-    rng = np.random.default_rng(seed)
-    if max_holes <= 0 or rng.random() >= 0.5:
-        return depth, np.zeros((0, 4), np.int64)
-    height, width = depth.shape
-    count = int(rng.integers(1, max_holes + 1))
-    sizes = rng.integers(2, max(2, max_size) + 1, size=(count, 2))  # (w, h)
-    x0 = (rng.random(count) * np.maximum(width - sizes[:, 0] + 1, 0)).astype(np.int64)
-    y0 = (rng.random(count) * np.maximum(height - sizes[:, 1] + 1, 0)).astype(np.int64)
-    boxes = np.stack([x0, y0, np.minimum(x0 + sizes[:, 0], width), np.minimum(y0 + sizes[:, 1], height)], 1)
-    depth = depth.copy()
-    for bx0, by0, bx1, by1 in boxes:
-        depth[by0:by1, bx0:bx1] = 0.0
-    return depth, boxes
-
-
-def fill_holes(depth: np.ndarray, margin: int = 4, boxes: np.ndarray | None = None) -> np.ndarray:
-    """:func:`effgrasp.data.files.inpaint_depth` of each hole (NaN, inf, <= 0) in a window around it.
-
-    Same result as inpainting the whole map where the holes are small and apart (Navier-Stokes of radius
-    1 looks only at the hole's rim), at a fraction of the cost: a 300² map with one 8 px hole takes ~0.2 ms
-    instead of ~5 ms.
-
-    Args:
-        depth: ``(H, W)`` float32 metres.
-        margin: valid pixels kept around each hole's bounding box, pixels.
-        boxes: ``(K, 4)`` ``x0, y0, x1, y1`` (exclusive) known to hold every hole (from :func:`punch_holes`
-            on a map without holes): skips the connected-component search; ``None`` finds them.
-    Returns:
-        ``(H, W)`` float32 without holes (a map that is all holes becomes zeros, as ``inpaint_depth``).
-    """
-    if boxes is not None:
-        if not len(boxes):
-            return depth
-        sizes = np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]], 1)
-    else:
-        holes = ~np.isfinite(depth) | (depth <= 0)
-        if not holes.any():
-            return depth
-        if holes.all():
-            return np.zeros_like(depth)
-        count, _, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=8)
-        if count - 1 > MAX_WINDOWED_HOLES:  # many holes: one inpainting of the whole map is cheaper
-            return inpaint_depth(depth)
-        sizes = stats[1:count, :4]
-    filled = depth.copy()
-    height, width = depth.shape
-    for x, y, w, h in sizes:
-        y0, y1 = max(0, y - margin), min(height, y + h + margin)
-        x0, x1 = max(0, x - margin), min(width, x + w + margin)
-        filled[y0:y1, x0:x1] = inpaint_depth(filled[y0:y1, x0:x1])
-    return filled
