@@ -33,6 +33,7 @@ from effgrasp.config import (
     to_plain,
     write_json,
 )
+from effgrasp.data.sample import data_pixel_scale
 from effgrasp.errors import ConfigError
 from effgrasp.finetune import freeze_callbacks, init_config, load_net_weights
 from effgrasp.models.blocks import count_parameters
@@ -83,8 +84,6 @@ def resolve_resume(ckpt_path: str | None, output_dir: Path) -> str | None:
 
 def run_info(cfg: DictConfig) -> dict[str, Any]:
     """The plain-data description of a run that checkpoints carry (see `effgrasp.config.load_checkpoint`)."""
-    from effgrasp.detector import data_pixel_scale
-
     data = to_plain(cfg.data)
     data.pop("_target_", None)
     return {

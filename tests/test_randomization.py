@@ -262,7 +262,7 @@ def test_unknown_randomization_key_is_a_config_error() -> None:
 def test_randomised_training_data_records_no_single_pixel_scale(scenes: list[Path], tmp_path: Path) -> None:
     """Checkpoints trained on randomised scenes carry ``pixel_scale_m = None`` (they span scales on purpose, so
     ``rescale=auto`` must not resample to one scene's scale); fixed-camera scenes give eye_z / fx · crop / S."""
-    from effgrasp.detector import data_pixel_scale
+    from effgrasp.data.sample import data_pixel_scale
 
     assert data_pixel_scale({"root": str(scenes[0].parent), "output_size": 96}) is None
     (fixed,) = generate_scenes(tmp_path / "fixed", 1, res=RES, seed=21, progress=False)

@@ -1,13 +1,17 @@
-"""The raw sample a reader returns, and the input normalisation of the network.
+"""The raw sample a reader returns, the input normalisation of the network, and its training pixel scale.
 
 Channel order of the network input (``modality``): ``"d"`` → ``[d]``, ``"rgb"`` → ``[r, g, b]``,
-``"rgbd"`` → ``[d, r, g, b]`` (depth first).
+``"rgbd"`` → ``[d, r, g, b]`` (depth first). `data_pixel_scale`: metres per network-input pixel of a data
+config's training images (what checkpoints record as ``pixel_scale_m`` for the detector's scale-aware crop).
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -69,3 +73,30 @@ def network_input(rgb: np.ndarray | None, depth: np.ndarray | None, modality: st
     if "rgb" in modality:
         normalise_rgb(rgb, out=out[-3:])
     return out
+
+
+def data_pixel_scale(data: Mapping[str, Any]) -> float | None:
+    """Metres per network-input pixel at the object plane of a data config's training images, when known.
+
+    Synthetic scenes (a ``scene.json`` under ``data.root/*/``): ``eye_z / fx`` (the camera looks straight
+    down at the plane z = 0) times the eval resize factor ``crop / output_size`` (``crop`` the dataset's
+    ``crop_size``, else the shorter image side). Cornell and Jacquard record no camera: None (the detector
+    then never rescales; see docs/robot.md). Domain-randomised scenes (``scene.json`` with a
+    ``randomization`` entry) span a range of scales on purpose: None too, as no single training scale exists.
+    """
+    root = data.get("root")
+    if not root:
+        return None
+    scenes = sorted(Path(str(root)).glob("*/scene.json"))[:1]
+    if not scenes:
+        return None
+    try:
+        scene = json.loads(scenes[0].read_text())
+        if scene.get("randomization"):
+            return None
+        camera = scene["camera"]
+        metres_per_px = float(camera["eye"][2]) / float(camera["fx"])
+        crop = (data.get("dataset") or {}).get("crop_size") or min(int(camera["width"]), int(camera["height"]))
+        return metres_per_px * float(crop) / float(data.get("output_size", 300))
+    except (OSError, KeyError, TypeError, ValueError, IndexError):
+        return None
