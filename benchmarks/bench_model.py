@@ -91,15 +91,15 @@ def eager_fn(model: nn.Module, x: torch.Tensor, channels_last: bool) -> Callable
 def onnx_fn(model: nn.Module, x: torch.Tensor, threads: int) -> tuple[Callable[[], object], float]:
     """ONNX Runtime forward of ``model`` in the session the detector runs (`effgrasp.export.onnx_session`:
     the same export, options and no spinning threads), and its max |ort - eager| on ``x``."""
-    from effgrasp.export import OUTPUT_NAMES, onnx_session
+    from effgrasp.export import onnx_session
 
     session = onnx_session(model, x.shape[1], x.shape[-1], threads)
     feed = {"image": x.numpy()}
-    ort_out = session.run(list(OUTPUT_NAMES), feed)
+    ort_out = session.run(list(MAP_KEYS), feed)
     with torch.inference_mode():
         eager_out = model(x)
-    error = max(float(np.abs(o - eager_out[k].numpy()).max()) for o, k in zip(ort_out, OUTPUT_NAMES, strict=True))
-    return (lambda: session.run(list(OUTPUT_NAMES), feed)), error
+    error = max(float(np.abs(o - eager_out[k].numpy()).max()) for o, k in zip(ort_out, MAP_KEYS, strict=True))
+    return (lambda: session.run(list(MAP_KEYS), feed)), error
 
 
 def train_images_per_second(model: nn.Module, in_channels: int, batch: int, size: int, steps: int) -> float:

@@ -25,10 +25,9 @@ from torch import nn
 from effgrasp.checks import check_export_config
 from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_entry_point
 from effgrasp.errors import ExportError
+from effgrasp.representation import MAP_KEYS as OUTPUT_NAMES  # the graph's outputs, the maps' order
 
 log = logging.getLogger("effgrasp.export")
-
-OUTPUT_NAMES = ("q", "cos", "sin", "width")
 
 
 class TupleOutputs(nn.Module):
