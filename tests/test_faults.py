@@ -26,7 +26,7 @@ import pytest
 import torch
 from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
 
-from effgrasp.data.datamodule import DistributedEpochSampler, EpochSampler
+from effgrasp.data.samplers import DistributedEpochSampler, EpochSampler
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "data.batch_size=4",
