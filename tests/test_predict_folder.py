@@ -1,5 +1,6 @@
-"""`effgrasp-predict` on folders and globs: the pairing rule, batches, one JSON per image + a summary,
-metric fields with a camera file, bad frames listed while the rest go on, and a rerun that resumes. The checkpoint comes from a tiny training run."""
+"""`effgrasp-predict` on folders and globs (the pairing rule itself: test_pairing.py): batches, one JSON per
+image + a summary, metric fields with a camera file, bad frames listed while the rest go on, and a rerun that
+resumes. The checkpoint comes from a tiny training run."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from compose import compose_config
 from test_detector import bar_scenes, scene_arrays, tiny_checkpoint
 
 from effgrasp.errors import InputError
-from effgrasp.predict import pair_inputs, predict, split_role
+from effgrasp.predict import predict
 
 
 @pytest.fixture(scope="module")
@@ -29,27 +30,6 @@ def run(setup, tmp_path: Path, *overrides: str):
     cfg = compose_config("predict", [f"ckpt_path={setup['ckpt']}", "threshold=-10", "k=2", "progress=false",
                                      *overrides], tmp_path)
     return predict(cfg)
-
-
-def test_pairing_rule(tmp_path):
-    assert split_role(Path("pcd0100r.png")) == ("rgb", "pcd0100")
-    assert split_role(Path("pcd0100d.tiff")) == ("depth", "pcd0100")
-    assert split_role(Path("0_a_RGB.png")) == ("rgb", "0_a")
-    assert split_role(Path("0_a_perfect_depth.tiff")) == ("depth", "0_a")
-    assert split_role(Path("frame_depth.png")) == ("depth", "frame")
-    assert split_role(Path("frame.npy")) == ("depth", "frame")
-    assert split_role(Path("0_a_mask.png"))[0] is None and split_role(Path("x_grasps.png"))[0] is None
-    for name in ("a_rgb.png", "a_depth.png", "b_color.jpg", "b.npy", "c.png", "c_mask.png", "notes.txt"):
-        (tmp_path / name).write_bytes(b"")
-    with pytest.raises(InputError, match="c.png: no depth file pairs with it"):
-        pair_inputs(str(tmp_path), str(tmp_path))
-    (tmp_path / "c.png").unlink()
-    pairs = pair_inputs(str(tmp_path), str(tmp_path))
-    assert [(stem, r.name, d.name) for stem, r, d in pairs] == [("a_rgb", "a_rgb.png", "a_depth.png"),
-                                                               ("b_color", "b_color.jpg", "b.npy")]
-    (tmp_path / "b_depth.tiff").write_bytes(b"")
-    with pytest.raises(InputError, match="select one depth file per image with a glob"):
-        pair_inputs(str(tmp_path), str(tmp_path))
 
 
 def test_folder_of_scenes_with_camera_file(setup, tmp_path):
