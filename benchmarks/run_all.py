@@ -82,8 +82,8 @@ LIMITS = {
         "and decoding (8 ms at batch 1) are the rest."),
     "detector EffGraspNet torch end to end": (
         "the network alone is ~2.5× the budget (its `net` row, 31 GMACs at ~100 GFLOP/s fp32 here): the 250 ms "
-        "budget assumed bf16 matrix units (AMX, 4.7× faster forward on the machine the issue was filed on), "
-        "which this CPU lacks (bf16 is emulated and 2.6× slower, see the model rows). Nothing outside the "
+        "budget assumed bf16 matrix units (AMX), "
+        "which a CPU like this one lacks (bf16 is emulated and 2.6× slower, see the model rows). Nothing outside the "
         "network costs more than 10 ms."),
     "detector EffGraspNet onnxruntime end to end": (
         "as for the torch runtime: the fp32 network is the frame's cost on a CPU without bf16 units."),

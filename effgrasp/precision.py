@@ -1,6 +1,6 @@
 """The precision and memory-format policy: how the networks run on this hardware, decided in one place.
 
-Policy (DESIGN.md, "Precision"):
+Policy (docs/design.md, "Precision"):
 
 - CPU: ``bf16-mixed`` (bf16 autocast) when the CPU has bf16 matrix instructions (AVX512-BF16 or AMX,
   as torch reports them), else ``32-true``. Without those instructions oneDNN emulates bf16 through
