@@ -83,10 +83,11 @@ def run_one(net: str, precision: str, seconds: float, roots: tuple[Path, Path], 
     clock = run_dir / "val_clock.jsonl"
     if run_dir.exists():
         raise SystemExit(f"time_to_accuracy: {run_dir} exists; choose another --out or remove it")
-    minutes, secs = divmod(int(seconds), 60)
+    from effgrasp.train import trainer_max_time
+
     args = [f"model={net}", "data=synthetic", f"data.root={roots[0]}", f"data.test_root={roots[1]}",
             f"data.output_size={output_size}", "trainer.max_epochs=100000",
-            f"++trainer.max_time=00:00:{minutes:02d}:{secs:02d}", f"hydra.run.dir={run_dir}",
+            f"++trainer.max_time={trainer_max_time(int(seconds) / 60)}", f"hydra.run.dir={run_dir}",
             "~callbacks.progress_bar", "trainer.enable_model_summary=false",
             "+callbacks.val_clock._target_=time_to_accuracy.ValClock", f"+callbacks.val_clock.path={clock}",
             *PRECISION_OVERRIDES[precision]]

@@ -18,7 +18,7 @@ reports it (pixel fields, and metric ones from `effgrasp.camera.metric_grasp`).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -287,7 +287,3 @@ class Grasp:
             record.update(position_m=list(self.position_m), yaw_deg=math.degrees(self.yaw),
                           opening_m=self.opening_m, jaw_m=self.jaw_m, approach=list(self.approach))
         return record
-
-    def as_dict(self) -> dict[str, Any]:
-        """All fields as a plain dict (radians, tuples)."""
-        return asdict(self)

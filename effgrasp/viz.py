@@ -92,13 +92,6 @@ def panel_limits(max_width_px: float) -> list[tuple[float, float]]:
     return [(0.0, 1.0), (-90.0, 90.0), (0.0, float(max_width_px))]
 
 
-def depth_to_rgb(depth: np.ndarray) -> np.ndarray:
-    """An ``(H, W)`` depth map as an ``(H, W, 3)`` uint8 RGB picture (min-max scaled, viridis)."""
-    depth = np.nan_to_num(np.asarray(depth, np.float32))
-    scaled = cv2.normalize(depth, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    return np.ascontiguousarray(cv2.applyColorMap(scaled, cv2.COLORMAP_VIRIDIS)[..., ::-1])
-
-
 def display_image(image: Any) -> np.ndarray:
     """A network input ``(C, H, W)`` (C = 1 depth, 3 RGB, 4 ``[d, r, g, b]``) as something to show.
 
@@ -140,7 +133,7 @@ def draw_grasps(image: np.ndarray, records: Sequence[Mapping[str, float]]) -> np
     """The grasps drawn on an ``(H, W, 3)`` uint8 RGB image; returns a BGR copy (ready for ``cv2.imwrite``).
 
     ``records`` are dicts ``{cx, cy, angle_deg, length_px, jaw_px, ...}`` in the image's pixels (as
-    ``effgrasp.predict.grasp_records`` makes them), best first. Opening edges green ``(0, 200, 0)``, jaws
+    `effgrasp.geometry.Grasp.to_record` makes them), best first. Opening edges green ``(0, 200, 0)``, jaws
     red ``(0, 0, 255)`` (BGR); lines ``max(1, round(max(H, W) / 300))`` pixels thick, doubled for the first.
     """
     canvas = cv2.cvtColor(image, cv2.COLOR_RGB2BGR).copy()

@@ -29,11 +29,13 @@ ARMS = ("finetune", "scratch")
 
 def run_command(arm: str, fold: int, args: argparse.Namespace, run_dir: Path) -> list[str]:
     """The ``effgrasp-train`` command line of one arm of one fold."""
+    from effgrasp.train import trainer_max_time
+
     command = [
         sys.executable, "-m", "effgrasp.train",
         f"data={args.data}", f"data.root={args.root}", "data.split=object", f"data.fold={fold}",
         f"model={args.model}", f"data.modality={args.modality}", f"data.output_size={args.output_size}",
-        f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time=00:00:{args.budget_min:02d}:00",
+        f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time={trainer_max_time(args.budget_min)}",
         "trainer.enable_progress_bar=false", "~callbacks.progress_bar", f"seed={args.seed}",
         f"paths.output_dir={run_dir}", *args.extra,
     ]
