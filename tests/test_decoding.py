@@ -23,6 +23,16 @@ def _maps_batch(*maps: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {key: torch.stack([m[key] for m in maps])[:, None] for key in ("q", "cos", "sin", "width")}
 
 
+def _assert_found_in_order(out: torch.Tensor, values: np.ndarray, peak: np.ndarray):
+    """The rows of ``out`` ``(k, 6)`` with a score sit exactly on the ``peak`` pixels ``(H, W)`` bool, by
+    descending ``values`` (ties by flat index); returns ``(those rows, their ys, their xs)``."""
+    ys, xs = np.nonzero(peak)
+    order = np.argsort(-values[ys, xs], kind="stable")
+    found = out[out[:, 5] > 0]
+    np.testing.assert_array_equal(found[:, :2].numpy(), np.stack([xs[order], ys[order]], 1).astype(np.float32))
+    return found, ys[order], xs[order]
+
+
 def test_decode_batch_topk_order_and_padding() -> None:
     images = [
         [(30.0, 30.0, 0.1, 40.0, 20.0), (100.0, 80.0, -0.6, 50.0, 24.0)],
@@ -105,12 +115,7 @@ def test_decode_isolated_peaks_match_maximum_filter() -> None:
     maps["q"] = torch.from_numpy(q.astype(np.float32))
     out = decode(_maps_batch(maps), k=20, min_distance=4, threshold=0.1, smooth_sigma=0.0)[0]
     peak = (q == ndimage.maximum_filter(q, size=9, mode="constant", cval=-np.inf)) & (q >= 0.1)
-    ys, xs = np.nonzero(peak)
-    order = np.argsort(-q[ys, xs], kind="stable")
-    found = out[out[:, 5] > 0]
-    np.testing.assert_array_equal(
-        found[:, :2].numpy(), np.stack([xs[order], ys[order]], 1).astype(np.float32)
-    )
+    _assert_found_in_order(out, q, peak)
 
 
 def test_decode_runs_without_grad() -> None:
@@ -145,10 +150,5 @@ def test_decode_smoothed_peaks_match_scipy_maximum_filter() -> None:
     out = decode(maps, k=40, min_distance=8, threshold=0.1, smooth_sigma=2.0)[0]
     s = ndimage.gaussian_filter(q.astype(np.float64), 2.0, mode="mirror", truncate=4.0)
     peak = (s == ndimage.maximum_filter(s, size=17, mode="constant", cval=-np.inf)) & (s >= 0.1)
-    ys, xs = np.nonzero(peak)
-    order = np.argsort(-s[ys, xs], kind="stable")
-    found = out[out[:, 5] > 0]
-    np.testing.assert_array_equal(
-        found[:, :2].numpy(), np.stack([xs[order], ys[order]], 1).astype(np.float32)
-    )
-    np.testing.assert_allclose(found[:, 5].numpy(), s[ys[order], xs[order]], atol=1e-5)
+    found, ys, xs = _assert_found_in_order(out, s, peak)
+    np.testing.assert_allclose(found[:, 5].numpy(), s[ys, xs], atol=1e-5)
