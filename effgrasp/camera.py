@@ -27,6 +27,7 @@ from effgrasp.errors import InputError
 from effgrasp.geometry import Grasp, wrap_angle
 
 APPROACH = (0.0, 0.0, 1.0)  # camera-frame unit vector along which the gripper moves in (top-down grasps)
+RESCALE_MODES = ("auto", "off")  # the detector's rescale: the scale-aware crop when it can be computed, or never
 
 
 @dataclass(frozen=True)

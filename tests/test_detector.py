@@ -20,8 +20,9 @@ from compose import compose_config
 from effgrasp.camera import metric_grasp, parse_intrinsics
 from effgrasp.data.jacquard import jacquard_polygons
 from effgrasp.data.labels import read_jacquard_grasps
-from effgrasp.detector import GraspDetector, as_depth
+from effgrasp.detector import GraspDetector
 from effgrasp.errors import InputError
+from effgrasp.frames import as_depth
 from effgrasp.geometry import Grasp, polygons_to_grasps
 from effgrasp.predict import predict
 
