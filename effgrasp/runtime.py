@@ -1,0 +1,398 @@
+"""Where an exported grasp network runs on the CPU: ONNX Runtime and OpenVINO, fp32 and static int8.
+
+Below the entry points: `effgrasp.export`, `effgrasp.predict` and `effgrasp.detector` import from here;
+this module imports none of them (nor Lightning).
+
+- ``runtime="onnxruntime"``, fp32: `onnx_session` (the net exported by `export_onnx` through a temporary
+  file; intra-op threads = torch's, one inter-op thread, no spinning threads).
+- ``runtime="onnxruntime"``, int8: `quantize_onnxruntime`, ONNX Runtime's static QDQ quantisation (uint8
+  activations, int8 per-channel weights, min/max calibration).
+- ``runtime="openvino"``, fp32 or int8: `openvino_session` of the ONNX graph, or of the graph quantised by
+  `quantize_openvino` (NNCF post-training quantisation, per-channel weights). OpenVINO and NNCF are the
+  ``effgrasp[int8]`` extra: without them this runtime is a one-line `InputError`.
+
+Both int8 paths calibrate on network inputs ``(N, C, S, S)`` float32: by default `synthetic_calibration`,
+a few hundred built-in randomised synthetic scenes read exactly as training reads them (the checkpoint's
+modality, size and depth normalisation, stereo depth); the layers named by `FP32_LAYERS` stay fp32.
+A quantised model is a file (``.onnx`` for ONNX Runtime, ``.xml`` + ``.bin`` for OpenVINO) with a JSON
+sidecar (`write_sidecar` / `read_sidecar`) that holds what the detector needs to run it.
+
+Every session is called as ``session(image)`` with ``image`` ``(B, C, S, S)`` float32 and returns
+``{"q", "cos", "sin", "width"}``, each ``(B, 1, S, S)`` float32 numpy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from effgrasp.errors import InputError
+from effgrasp.representation import MAP_KEYS
+
+log = logging.getLogger("effgrasp.runtime")
+
+RUNTIMES = ("torch", "onnxruntime", "openvino")
+EXPORTED_RUNTIMES = ("onnxruntime", "openvino")  # the runtimes that run the exported graph
+EXPORTED_PRECISIONS = ("fp32", "int8")
+FP32_NAMES = (None, "fp32", "32", "32-true")  # what a caller may pass to mean fp32 on an exported runtime
+INT8_SUFFIX = {"onnxruntime": ".onnx", "openvino": ".xml"}
+SIDECAR_FORMAT = "effgrasp-quantized/1"
+# Calibration by default: this many built-in randomised synthetic scenes (one image each), this seed.
+CALIBRATION_SCENES = 300
+CALIBRATION_SEED = 9_001
+# Graph nodes (substrings of their ONNX names, e.g. "/heads/" for the merged head conv) that the int8 paths
+# keep fp32: none. Measured on effgrasp_lite-d (64 calibration scenes, 40 held-out synthetic scenes), the
+# head conv in fp32 moved the q map's correlation with fp32 by < 0.001 on both runtimes (0.9975 -> 0.9977
+# ONNX Runtime) and the first conv by 0.0004 (OpenVINO): nothing here costs accuracy enough to keep.
+FP32_LAYERS: tuple[str, ...] = ()
+
+
+# ----------------------------------------------------------------------------------------------- choices
+
+
+def check_runtime(runtime: str, precision: Any, device: str | torch.device = "cpu") -> str | None:
+    """Validate a runtime / precision / device choice; returns the precision the runtime runs.
+
+    Args:
+        runtime: one of `RUNTIMES`.
+        precision: ``"int8"``, an fp32 name (`FP32_NAMES`) or, for ``runtime="torch"``, any Lightning
+            precision (checked later by `effgrasp.precision.canonical_precision`).
+        device: the torch device; the exported runtimes run on the CPU only.
+    Returns:
+        ``"fp32"`` or ``"int8"`` for an exported runtime; ``precision`` unchanged for torch.
+    Raises:
+        InputError: one line, for an unknown runtime, int8 on torch, another precision or a non-CPU device
+            on an exported runtime.
+    """
+    if runtime not in RUNTIMES:
+        raise InputError(f"runtime={runtime!r}: expected one of {', '.join(RUNTIMES)}")
+    if runtime == "torch":
+        if str(precision) == "int8":
+            raise InputError("precision=int8 runs on runtime=onnxruntime or runtime=openvino, not runtime=torch")
+        return precision
+    if precision not in FP32_NAMES and str(precision) != "int8":
+        raise InputError(f"runtime={runtime} runs fp32 on the CPU (precision 32-true) or int8: got device={device}, "
+                         f"precision={precision} (use runtime=torch for these)")
+    if torch.device(device).type != "cpu":
+        raise InputError(f"runtime={runtime} runs fp32 on the CPU (precision 32-true) or int8: got device={device}, "
+                         f"precision={precision} (use runtime=torch for these)")
+    return "int8" if str(precision) == "int8" else "fp32"
+
+
+def require_openvino() -> Any:
+    """The ``openvino`` module, or a one-line `InputError` saying how to install it."""
+    try:
+        import openvino
+    except ImportError as err:
+        raise InputError("runtime=openvino needs the openvino package: pip install 'effgrasp[int8]' "
+                         "(or make install)") from err
+    return openvino
+
+
+# ----------------------------------------------------------------------------------------------- export
+
+
+class TupleOutputs(nn.Module):
+    """Wrap a grasp net so that it returns the four maps as a tuple in `MAP_KEYS` order."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        maps = self.net(image)
+        return tuple(maps[name] for name in MAP_KEYS)
+
+
+def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: int = 17) -> None:
+    """Trace ``net`` at (1, C, size, size) and write ONNX with a dynamic batch axis to ``out``."""
+    wrapped = TupleOutputs(net).eval()
+    example = torch.zeros(1, in_channels, size, size)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dynamic = {"image": {0: "batch"}, **{name: {0: "batch"} for name in MAP_KEYS}}
+    torch.onnx.export(wrapped, (example,), str(out), input_names=["image"], output_names=list(MAP_KEYS),
+                      dynamic_axes=dynamic, opset_version=opset, dynamo=False)
+
+
+# ----------------------------------------------------------------------------------------------- sessions
+
+
+def ort_options(threads: int | None = None) -> Any:
+    """ONNX Runtime session options: ``threads`` intra-op threads (None: torch's), one inter-op thread, and no
+    busy-waiting of the threads after a run (they would take the CPU from the decoder that follows)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = int(threads or torch.get_num_threads())
+    options.inter_op_num_threads = 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return options
+
+
+def ort_session(path: str | Path, threads: int | None = None) -> Any:
+    """An ``onnxruntime.InferenceSession`` of the ONNX file ``path`` (fp32 or QDQ int8) with `ort_options`."""
+    import onnxruntime as ort
+
+    return ort.InferenceSession(str(path), ort_options(threads), providers=["CPUExecutionProvider"])
+
+
+def onnx_session(net: nn.Module, in_channels: int, size: int, threads: int | None = None) -> Any:
+    """An ONNX Runtime CPU session of ``net``, exported by `export_onnx` through a temporary file.
+
+    Args:
+        net: a grasp network (fp32 weights).
+        in_channels, size: the input ``(B, in_channels, size, size)`` it is traced at (B is dynamic).
+        threads: intra-op threads (None: torch's current ``torch.get_num_threads()``).
+    Returns:
+        an ``onnxruntime.InferenceSession``: ``session.run(list(MAP_KEYS), {"image": array})``.
+    """
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "net.onnx"
+        export_onnx(net, path, in_channels, size)
+        return ort_session(path, threads)
+
+
+class OrtMaps:
+    """``OrtMaps(session)(image)``: the four maps of an ONNX Runtime session as a dict of numpy arrays."""
+
+    def __init__(self, session: Any) -> None:
+        self.session = session
+
+    def __call__(self, image: np.ndarray) -> dict[str, np.ndarray]:
+        outputs = self.session.run(list(MAP_KEYS), {"image": np.ascontiguousarray(image, np.float32)})
+        return dict(zip(MAP_KEYS, outputs, strict=True))
+
+
+class OpenVinoMaps:
+    """``OpenVinoMaps(compiled)(image)``: the four maps of a compiled OpenVINO model as numpy arrays (copies:
+    the infer request reuses its buffers)."""
+
+    def __init__(self, compiled: Any) -> None:
+        self.request = compiled.create_infer_request()
+        self.outputs = [compiled.output(name) for name in MAP_KEYS]
+
+    def __call__(self, image: np.ndarray) -> dict[str, np.ndarray]:
+        results = self.request.infer({"image": np.ascontiguousarray(image, np.float32)})
+        return {name: np.array(results[port]) for name, port in zip(MAP_KEYS, self.outputs, strict=True)}
+
+
+def openvino_session(path: str | Path, threads: int | None = None) -> OpenVinoMaps:
+    """OpenVINO's CPU plugin running the model file ``path`` (ONNX, or an int8 ``.xml``), ``threads``
+    inference threads (None: torch's), latency hint, and f32 as the precision of whatever is not int8 (the
+    plugin would pick bf16 on a CPU with AMX: figures would then depend on the host)."""
+    ov = require_openvino()
+    config = {"INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads()), "PERFORMANCE_HINT": "LATENCY",
+              "INFERENCE_PRECISION_HINT": "f32"}
+    return OpenVinoMaps(ov.Core().compile_model(str(path), "CPU", config))
+
+
+def model_session(path: str | Path, runtime: str, threads: int | None = None) -> OrtMaps | OpenVinoMaps:
+    """The session (`OrtMaps` or `OpenVinoMaps`) of a model file for ``runtime``."""
+    if runtime == "onnxruntime":
+        return OrtMaps(ort_session(path, threads))
+    return openvino_session(path, threads)
+
+
+# ----------------------------------------------------------------------------------------------- calibration
+
+
+def cache_root() -> Path:
+    """Where effgrasp keeps generated files between runs: ``$EFFGRASP_CACHE``, default ``~/.cache/effgrasp``."""
+    return Path(os.environ.get("EFFGRASP_CACHE", Path.home() / ".cache" / "effgrasp"))
+
+
+def synthetic_calibration(data: Mapping[str, Any], scenes: int | None = None, seed: int | None = None,
+                          root: str | Path | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """Calibration inputs from built-in randomised synthetic scenes, as training and the detector feed the net.
+
+    Args:
+        data: a checkpoint's data settings (``modality``, ``output_size``, ``depth_norm``).
+        scenes: how many scenes (one image each) of the train object family, rendered at ``output_size`` px
+            (None: `CALIBRATION_SCENES`).
+        seed: the scenes' seed (None: `CALIBRATION_SEED`).
+        root: their folder (None: ``cache_root()/calibration/<size>px-<scenes>-seed<seed>``, reused by
+            `effgrasp.synth.generate.ensure_scenes` when it holds this very set).
+    Returns:
+        ``(inputs (N, C, S, S) float32, description)``: the description names the set for the sidecar.
+    """
+    from effgrasp.data.jacquard import JacquardDataset
+    from effgrasp.synth.generate import ensure_scenes
+
+    scenes = CALIBRATION_SCENES if scenes is None else int(scenes)
+    seed = CALIBRATION_SEED if seed is None else int(seed)
+    size, modality = int(data.get("output_size", 300)), str(data.get("modality", "rgbd"))
+    depth_norm = str(data.get("depth_norm", "mean"))
+    root = Path(root) if root is not None else cache_root() / "calibration" / f"{size}px-{scenes}-seed{seed}"
+    ensure_scenes(root, scenes, res=size, seed=seed, objects="train", randomize=True, progress=False)
+    dataset = JacquardDataset(root, output_size=size, modality=modality, depth="stereo", depth_norm=depth_norm,
+                              cache=None)
+    inputs = np.stack([dataset[index]["image"].numpy() for index in range(len(dataset))]).astype(np.float32)
+    described = {"source": "synthetic", "scenes": scenes, "seed": seed, "objects": "train", "randomize": True,
+                 "depth": "stereo", "images": len(inputs)}
+    return inputs, described
+
+
+def batches(inputs: np.ndarray) -> Iterator[np.ndarray]:
+    """The calibration inputs one at a time as ``(1, C, S, S)`` float32 arrays."""
+    for index in range(len(inputs)):
+        yield np.ascontiguousarray(inputs[index:index + 1], np.float32)
+
+
+# ----------------------------------------------------------------------------------------------- int8
+
+
+def fp32_nodes(onnx_path: Path, patterns: Sequence[str]) -> list[str]:
+    """Names of the ONNX graph's nodes whose name contains one of ``patterns`` (kept fp32)."""
+    import onnx
+
+    graph = onnx.load(str(onnx_path), load_external_data=False).graph
+    return [node.name for node in graph.node if any(pattern in node.name for pattern in patterns)]
+
+
+def quantize_onnxruntime(fp32_onnx: Path, out: Path, inputs: np.ndarray,
+                         keep_fp32: Sequence[str] = FP32_LAYERS) -> Path:
+    """ONNX Runtime static QDQ int8 of the fp32 graph ``fp32_onnx``, written to ``out`` (.onnx).
+
+    uint8 activations, int8 per-channel weights, min/max ranges from ``inputs`` ``(N, C, S, S)``; the nodes
+    whose names contain one of ``keep_fp32`` are not quantised."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.items = batches(inputs)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            item = next(self.items, None)
+            return None if item is None else {"image": item}
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as folder:
+        prepared = Path(folder) / "prepared.onnx"
+        quant_pre_process(str(fp32_onnx), str(prepared), skip_symbolic_shape=True)
+        quantize_static(str(prepared), str(out), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                        nodes_to_exclude=fp32_nodes(prepared, keep_fp32))
+    return out
+
+
+def quantize_openvino(fp32_onnx: Path, out: Path, inputs: np.ndarray, keep_fp32: Sequence[str] = FP32_LAYERS) -> Path:
+    """OpenVINO + NNCF post-training int8 of the fp32 graph ``fp32_onnx``, written to ``out`` (.xml + .bin).
+
+    NNCF's default preset (per-channel symmetric int8 weights, per-tensor activations) with the activation
+    ranges taken as the min / max over all of ``inputs`` ``(N, C, S, S)``, as ONNX Runtime's: NNCF's default,
+    the mean of the per-image extremes, clips the rare large activations and took effgrasp_lite-d's q map
+    correlation with fp32 from 0.998 down to 0.978 on held-out synthetic scenes. The operations whose names
+    contain one of ``keep_fp32`` stay fp32."""
+    ov = require_openvino()
+    import nncf
+    from nncf.quantization.advanced_parameters import AdvancedQuantizationParameters
+    from nncf.quantization.range_estimator import RangeEstimatorParametersSet
+
+    nncf.set_log_level(logging.WARNING)
+    model = ov.convert_model(str(fp32_onnx))
+    advanced = AdvancedQuantizationParameters(activations_range_estimator_params=RangeEstimatorParametersSet.MINMAX)
+    ignored = nncf.IgnoredScope(patterns=[f".*{re.escape(pattern)}.*" for pattern in keep_fp32], validate=False)
+    quantized = nncf.quantize(model, nncf.Dataset(list(batches(inputs))), subset_size=len(inputs),
+                              ignored_scope=ignored, advanced_parameters=advanced)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ov.save_model(quantized, str(out), compress_to_fp16=False)
+    return out
+
+
+def quantize(fp32_onnx: Path, out: Path, runtime: str, inputs: np.ndarray,
+             keep_fp32: Sequence[str] = FP32_LAYERS) -> Path:
+    """`quantize_onnxruntime` or `quantize_openvino` by ``runtime``; ``out`` gets the runtime's suffix."""
+    out = Path(out).with_suffix(INT8_SUFFIX[runtime])
+    if runtime == "onnxruntime":
+        return quantize_onnxruntime(fp32_onnx, out, inputs, keep_fp32)
+    return quantize_openvino(fp32_onnx, out, inputs, keep_fp32)
+
+
+def net_session(net: nn.Module, in_channels: int, size: int, runtime: str, precision: str,
+                inputs: np.ndarray | None = None, out: Path | None = None,
+                threads: int | None = None) -> OrtMaps | OpenVinoMaps:
+    """A session of ``net`` on an exported runtime, at ``precision`` ``"fp32"`` or ``"int8"``.
+
+    Args:
+        net: the fp32 grasp network; in_channels, size: its input ``(B, C, size, size)``.
+        runtime: ``"onnxruntime"`` or ``"openvino"``.
+        inputs: int8 only: the calibration inputs ``(N, C, size, size)``.
+        out: int8 only: where to keep the quantised model (None: a temporary file, gone after loading).
+        threads: intra-op threads (None: torch's).
+    """
+    if runtime == "onnxruntime" and precision == "fp32":
+        return OrtMaps(onnx_session(net, in_channels, size, threads))
+    if runtime == "openvino":
+        require_openvino()
+    with tempfile.TemporaryDirectory() as folder:
+        fp32 = Path(folder) / "net.onnx"
+        export_onnx(net, fp32, in_channels, size)
+        if precision == "fp32":
+            return openvino_session(fp32, threads)
+        if inputs is None:
+            raise InputError("precision=int8: no calibration inputs")
+        model = quantize(fp32, out if out is not None else Path(folder) / "int8", runtime, inputs)
+        return model_session(model, runtime, threads)
+
+
+# ----------------------------------------------------------------------------------------------- sidecar
+
+
+def sidecar_path(model: str | Path) -> Path:
+    """The JSON sidecar of a quantised model file: ``<model without suffix>.json``."""
+    return Path(model).with_suffix(".json")
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes (what ties a cached quantised model to its checkpoint)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_sidecar(model: str | Path, record: Mapping[str, Any]) -> Path:
+    """Write ``record`` (plain JSON data) as the sidecar of ``model``, tagged with `SIDECAR_FORMAT`."""
+    path = sidecar_path(model)
+    path.write_text(json.dumps({"format": SIDECAR_FORMAT, **record}, indent=2, default=float) + "\n")
+    return path
+
+
+def read_sidecar(model: str | Path) -> dict[str, Any]:
+    """The sidecar record of a quantised model file (`InputError` when it is missing or not one)."""
+    path = sidecar_path(model)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"{model}: no readable sidecar {path.name} beside it ({type(err).__name__}); "
+                         "write quantised models with effgrasp-export precision=int8") from err
+    if not isinstance(record, dict) or record.get("format") != SIDECAR_FORMAT:
+        raise InputError(f"{path}: not an effgrasp quantised-model sidecar (format {SIDECAR_FORMAT})")
+    return record
+
+
+def sidecar_matches(model: str | Path, checkpoint: str | Path, runtime: str) -> bool:
+    """True when the sidecar of the cached int8 ``model`` records ``runtime``, the default synthetic calibration
+    (`CALIBRATION_SCENES`, `CALIBRATION_SEED`), `FP32_LAYERS` and the very bytes of ``checkpoint``."""
+    try:
+        record = read_sidecar(model)
+    except InputError:
+        return False
+    calibration = record.get("calibration") or {}
+    return (record.get("runtime") == runtime and list(record.get("fp32_layers", [])) == list(FP32_LAYERS)
+            and calibration.get("source") == "synthetic" and calibration.get("scenes") == CALIBRATION_SCENES
+            and calibration.get("seed") == CALIBRATION_SEED
+            and (record.get("checkpoint") or {}).get("sha256") == file_sha256(checkpoint))
