@@ -35,11 +35,13 @@ log = logging.getLogger("effgrasp.pretrain")
 
 def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path) -> list[str]:
     """The ``effgrasp-train`` overrides of one pretraining run."""
+    from effgrasp.train import trainer_max_time
+
     return [
         "data=synthetic", f"data.root={Path(args.data_dir) / 'train'}", f"data.test_root={Path(args.data_dir) / 'test'}",
         "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
         f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
-        f"++trainer.max_time=00:00:{int(args.budget_min):02d}:{int(round(args.budget_min % 1 * 60)):02d}",
+        f"++trainer.max_time={trainer_max_time(args.budget_min)}",
         f"seed={args.seed}", f"paths.output_dir={run_dir}", *args.train_override,
     ]
 

@@ -9,6 +9,7 @@ import math
 import cv2
 import numpy as np
 
+from effgrasp.geometry import wrap_angle
 from effgrasp.synth.world import (
     Camera,
     Gripper,
@@ -310,10 +311,6 @@ def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: 
     return ortho_to_image(grasps, height_map, camera, table)
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + math.pi / 2) % math.pi - math.pi / 2
-
-
 def _grasp_points(grasps: np.ndarray) -> list[np.ndarray]:
     """The centre, the two opening ends and the two jaw ends of ``(M, 5)`` grasps: five ``(M, 2)`` arrays in
     the grasps' own pixels (image-like axes: the angle counter-clockwise as seen, y down)."""
@@ -330,7 +327,7 @@ def _grasps_from_points(grasps: np.ndarray, points: list[np.ndarray]) -> np.ndar
     centre, p0, p1, q0, q1 = points
     out = grasps.copy()
     out[:, :2] = centre
-    out[:, 2] = _wrap(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
+    out[:, 2] = wrap_angle(np.arctan2(-(p1[:, 1] - p0[:, 1]), p1[:, 0] - p0[:, 0]))
     out[:, 3] = np.linalg.norm(p1 - p0, axis=1)
     out[:, 4] = np.linalg.norm(q1 - q0, axis=1)
     return out
