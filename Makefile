@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	# torch first, pinned, from the index chosen above; the package install then keeps it.
 	$(PY) -m pip install --quiet $(TORCH_PIP_ARGS) torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,int8]"
 	touch $(STAMP)
 
 install: $(STAMP)

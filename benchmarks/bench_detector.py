@@ -111,6 +111,48 @@ def measure(threads: int = 2, repeats: int = 20, size: int = 300) -> dict[str, d
     return figures
 
 
+INT8_GOAL_MS = {"effgrasp_lite": 60.0}  # issue 23: effgrasp_lite int8 detect of a 640×480 frame
+
+
+def measure_int8(threads: int = 2, repeats: int = 20, size: int = 300) -> dict[str, dict]:
+    """End-to-end `detect` of one 640×480 RGB-D frame per net with torch fp32 (the reference) and each int8
+    runtime (ONNX Runtime; OpenVINO where the ``effgrasp[int8]`` extra is installed), one after the other in
+    this run; the fastest int8 runtime gets its own row. Ratio = torch fp32 median / the row's median. The int8
+    models are calibrated on 8 random inputs (speed does not depend on the ranges)."""
+    import importlib.util
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    info = {"data": {"modality": "rgbd", "output_size": size}, "module": {"threshold": -10.0},
+            "pixel_scale_m": None}
+    calibration = torch.randn(8, 4, size, size, generator=torch.Generator().manual_seed(0)).numpy()
+    runtimes = ["onnxruntime"] + (["openvino"] if importlib.util.find_spec("openvino") else [])
+    figures: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        rgb_path, depth_path = frame_files(Path(tmp))
+        for name, make in (("effgrasp_lite", effgrasp_lite), ("EffGraspNet", EffGraspNet)):
+            net = make(in_channels=4)
+            totals = {}
+            for runtime, precision in [("torch", "32-true"), *((r, "int8") for r in runtimes)]:
+                detector = GraspDetector(net, info, threshold=-10.0, runtime=runtime, precision=precision,
+                                         calibration=calibration if precision == "int8" else None)
+                times = stage_times(detector, rgb_path, depth_path, repeats)
+                totals[f"{runtime} {precision}"] = sum(times[stage] for stage in STAGES[1:])
+            reference = float(np.median(totals["torch 32-true"]))
+            fastest = min((key for key in totals if key.endswith("int8")), key=lambda k: np.median(totals[k]))
+            for row, total in [*totals.items(), (f"fastest int8 ({fastest})", totals[fastest])]:
+                note = (f"one 640×480 RGB-D frame → {size}², {threads} threads, {row}, k = 5; preprocess + net + "
+                        "decode + back-projection; reference = torch fp32 end to end, same run")
+                figure = _figure(total, note)
+                if not row.startswith("torch"):
+                    figure.update(reference_value=reference, ratio=reference / float(np.median(total)))
+                if row.startswith("fastest") and name in INT8_GOAL_MS:
+                    goal_ms = INT8_GOAL_MS[name]
+                    figure.update(goal=f"<= {goal_ms:.0f} ms", met=float(np.median(total)) <= goal_ms)
+                figures[f"detector {name} {row} end to end"] = figure
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)

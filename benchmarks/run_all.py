@@ -49,7 +49,12 @@ SUITES: dict[str, tuple[str, dict]] = {
     "synth": ("bench_synth", {"scenes": 30, "trial_scenes": 8, "per_class": 5}),
     "core": ("bench_core", {}),
     "detector": ("bench_detector", {"threads": 2, "repeats": 20}),
+    "int8": ("bench_model:measure_int8", {"threads": 2, "runs": 10}),  # module:function when not measure()
+    "detector-int8": ("bench_detector:measure_int8", {"threads": 2, "repeats": 20}),
 }
+# EFFGRASP_BENCH_RUNS=N: every suite's runs / repeats / rounds / passes set to N (a check that the suites run,
+# e.g. N=2; its figures are not timings to record).
+REPEAT_KEYS = ("runs", "repeats", "rounds", "passes")
 
 # What limits a figure when its goal is missed (from profiling this code base); printed in RESULTS.md next to
 # a missed goal, followed by the top operators of a torch.profiler run made at bench time (`profile_top_ops`).
@@ -247,10 +252,16 @@ def core_figures_from_cli() -> dict[str, dict]:
 def run_suite(name: str) -> tuple[dict[str, dict], float, str | None]:
     """``(figures, seconds, error)`` of one suite."""
     module_name, kwargs = SUITES[name]
+    module_name, _, function = module_name.partition(":")
+    if os.environ.get("EFFGRASP_BENCH_RUNS"):
+        kwargs = {key: int(os.environ["EFFGRASP_BENCH_RUNS"]) if key in REPEAT_KEYS else value
+                  for key, value in kwargs.items()}
     started = time.perf_counter()
     try:
         module = importlib.import_module(module_name)
-        if hasattr(module, "measure"):
+        if function:
+            figures = getattr(module, function)(**kwargs)
+        elif hasattr(module, "measure"):
             figures = module.measure(**kwargs)
         elif name == "core":
             figures = core_figures_from_cli()

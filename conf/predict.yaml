@@ -38,6 +38,12 @@ batch_size: 8
 save_images: null
 progress: true
 device: cpu
-# torch (eager, `device` and `precision` as set) or onnxruntime (fp32 on the CPU, 1.03-1.3x faster for
-# effgrasp_lite on a CPU without bf16 units; the net is exported to ONNX when the detector is built).
+# torch (eager, `device` and `precision` as set), onnxruntime or openvino (the net exported to ONNX when the
+# detector is built, run on the CPU: fp32, or precision=int8 for static int8, effgrasp/runtime.py; openvino
+# needs the effgrasp[int8] extra). ckpt_path may also be an int8 model written by effgrasp-export (.onnx/.xml).
 runtime: torch
+# precision=int8 with a .ckpt: quantised on load, calibrated on these frames (a folder or glob, paired like
+# rgb/depth folders; depth_scale applies) or, when null, on built-in synthetic scenes.
+calib: null
+# precision=int8 with a .ckpt: keep the quantised model next to it (<stem>.<runtime>-int8.*) and reuse it.
+cache_int8: false

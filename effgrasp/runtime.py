@@ -51,11 +51,14 @@ SIDECAR_FORMAT = "effgrasp-quantized/1"
 # Calibration by default: this many built-in randomised synthetic scenes (one image each), this seed.
 CALIBRATION_SCENES = 300
 CALIBRATION_SEED = 9_001
-# Graph nodes (substrings of their ONNX names, e.g. "/heads/" for the merged head conv) that the int8 paths
-# keep fp32: none. Measured on effgrasp_lite-d (64 calibration scenes, 40 held-out synthetic scenes), the
-# head conv in fp32 moved the q map's correlation with fp32 by < 0.001 on both runtimes (0.9975 -> 0.9977
-# ONNX Runtime) and the first conv by 0.0004 (OpenVINO): nothing here costs accuracy enough to keep.
-FP32_LAYERS: tuple[str, ...] = ()
+# Graph nodes (substrings of their ONNX names) that the int8 paths keep fp32: EffGraspNet's full-resolution
+# input block ``down1`` (the other nets have no such node: all int8). Why, measured on effgrasp_lite-d with
+# ONNX Runtime (q map correlation with fp32 over the 23 shared Jacquard images, perfect depth): the synthetic
+# calibration inputs span the whole clipped depth range [-1, 1] (randomised floors far below the table)
+# while a real table-top view spans about ±0.1, so an int8 input quantiser leaves it ~25 levels: all int8
+# 0.862, first conv fp32 0.966, ``down1`` fp32 0.980; the heads in fp32 changed nothing (0.865), nor the
+# attention fusion (0.862). On held-out synthetic scenes all int8 already gave 0.998.
+FP32_LAYERS: tuple[str, ...] = ("/down1/",)
 
 
 # ----------------------------------------------------------------------------------------------- choices
