@@ -20,9 +20,11 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from effgrasp.camera import RESCALE_MODES
 from effgrasp.data.sample import MODALITY_CHANNELS, SPLIT_KINDS
 from effgrasp.errors import ConfigError, RunDirError
 from effgrasp.precision import PRECISION_NAMES, canonical_precision
+from effgrasp.runtime import RUNTIMES
 
 INIT_INPUT_CHOICES = ("strict", "adapt")  # init_input: must the checkpoint's input layer match, or be adapted
 
@@ -194,6 +196,14 @@ def check_predict_config(cfg: DictConfig) -> None:
     _check(cfg, "", "threshold", lambda v: v is None or _is_number(v), "number or null")
     _check(cfg, "", "precision", lambda v: v is None or _is_precision(runs_outside_lightning=True)(v),
            f"{PRECISION_EXPECTED} or null")
+
+
+def check_detector_config(cfg: DictConfig) -> None:
+    """Validate the keys `effgrasp-predict` adds to the detector: rescale, batch_size, depth_window, runtime."""
+    _check(cfg, "", "rescale", lambda v: v in (*RESCALE_MODES, False), "auto or off")
+    _check(cfg, "", "batch_size", _int_at_least(1), "integer >= 1")
+    _check(cfg, "", "depth_window", _int_at_least(0), "integer >= 0")
+    _check(cfg, "", "runtime", lambda v: v in RUNTIMES, " or ".join(RUNTIMES))
 
 
 def check_export_config(cfg: DictConfig) -> None:

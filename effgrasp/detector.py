@@ -12,7 +12,7 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 1. inputs: ``rgb`` ``(H, W, 3)`` uint8 RGB (uint16, grey and RGBA accepted), ``depth`` ``(H, W)`` in any
    numeric dtype, times ``depth_scale`` = metres (uint16 millimetres from a driver: ``depth_scale=0.001``);
    holes (0, NaN, inf) get no weight when the frame is resampled to the network input, where the pixels
-   left without a valid neighbour are inpainted (`effgrasp.data.transforms.resample_depth`); the metric
+   left without a valid neighbour are inpainted (`effgrasp.data.depth.resample_depth`); the metric
    fields ignore them.
 2. the eval transform of training (`effgrasp.data.transforms.SampleTransform`, ``augment=False``): a centre
    square crop resized to the network input ``S × S``. Its side is ``crop_size`` when given, else, with
@@ -24,7 +24,7 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 4. `effgrasp.decoding.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
 5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`).
 
-Conventions (DESIGN.md, "Precision, weights and the camera frame"):
+Conventions (docs/design.md, "Camera frame (the detector's metric output)"):
 
 - pixels: ``(cx, cy)`` with pixel centres at integer coordinates (the same convention as OpenCV's K and
   the principal point ``(W - 1) / 2`` of an ideal camera); ``angle`` radians in [-π/2, π/2) from the image
@@ -47,10 +47,7 @@ file (`effgrasp.camera.load_camera_file`). Bad input raises `effgrasp.errors.Inp
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import numbers
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -61,112 +58,35 @@ import numpy as np
 import torch
 from torch import nn
 
-from effgrasp.camera import Intrinsics, metric_grasp, parse_intrinsics, plane_depth, scale_aware_crop
+from effgrasp.camera import (
+    RESCALE_MODES,
+    Intrinsics,
+    metric_grasp,
+    parse_intrinsics,
+    plane_depth,
+    scale_aware_crop,
+)
 from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.decoding import decode, decode_settings
 from effgrasp.errors import InputError
+from effgrasp.frames import as_depth, as_rgb
 from effgrasp.geometry import Grasp
 from effgrasp.precision import canonical_precision, prepare_net, run_net
+from effgrasp.runtime import (
+    FP32_LAYERS,
+    INT8_SUFFIX,
+    check_runtime,
+    file_sha256,
+    model_session,
+    net_session,
+    read_sidecar,
+    sidecar_matches,
+    synthetic_calibration,
+    write_sidecar,
+)
 
 log = logging.getLogger("effgrasp.detector")
-
-RESCALE_MODES = ("auto", "off")
-RUNTIMES = ("torch", "onnxruntime")
-# Median depth above / below this many metres after ``depth_scale`` means the units are wrong.
-MAX_PLAUSIBLE_DEPTH_M = 20.0
-MIN_PLAUSIBLE_DEPTH_M = 0.02
-
-
-# ----------------------------------------------------------------------------------------------- inputs
-
-
-def as_rgb(rgb: Any, what: str = "rgb") -> np.ndarray:
-    """An RGB array as ``(H, W, 3)`` uint8 (uint16 divided by 257; grey replicated; alpha dropped).
-
-    Channel order is taken as given (RGB); for OpenCV's BGR arrays pass ``bgr[..., ::-1]``.
-    """
-    image = np.asarray(rgb)
-    if image.dtype == np.uint16:
-        image = (image / 257.0).round().astype(np.uint8)
-    if image.dtype != np.uint8:
-        raise InputError(f"{what}: RGB image of dtype {image.dtype}; expected 8- or 16-bit")
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[..., 0]
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=2)
-    elif image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise InputError(f"{what}: RGB image has shape {image.shape}; expected (H, W, 3)")
-    return np.ascontiguousarray(image[..., :3])
-
-
-def check_depth_scale(depth_scale: Any, what: str = "depth") -> float:
-    """``depth_scale`` (metres per stored depth unit) as a float: any finite real number > 0, numpy scalars
-    included; `InputError` naming ``what`` otherwise (booleans and strings too)."""
-    real = isinstance(depth_scale, numbers.Real) and not isinstance(depth_scale, (bool, np.bool_))
-    if not (real and math.isfinite(depth_scale) and depth_scale > 0):
-        raise InputError(f"{what}: depth_scale={depth_scale!r}; expected a number > 0 (metres per stored unit)")
-    return float(depth_scale)
-
-
-def as_depth(depth: Any, depth_scale: float = 1.0, what: str = "depth") -> np.ndarray:
-    """A depth array times ``depth_scale`` as ``(H, W)`` float32 metres, holes (0, NaN, inf) kept as NaN.
-
-    Refuses (with `InputError`): 8-bit or non-numeric data, a non-(H, W) shape, no valid pixel, and a
-    median depth outside [`MIN_PLAUSIBLE_DEPTH_M`, `MAX_PLAUSIBLE_DEPTH_M`] (wrong units or scale).
-    """
-    depth = np.asarray(depth)
-    if depth.ndim == 3 and depth.shape[2] == 1:
-        depth = depth[..., 0]
-    if depth.ndim != 2:
-        raise InputError(f"{what}: depth has shape {depth.shape}; expected a single-channel (H, W) image")
-    if depth.dtype == np.uint8:
-        raise InputError(f"{what}: 8-bit depth cannot hold metric depth; give float metres or 16-bit millimetres "
-                         "with depth_scale=0.001")
-    if depth.dtype == np.bool_ or not (np.issubdtype(depth.dtype, np.floating)
-                                       or np.issubdtype(depth.dtype, np.integer)):
-        raise InputError(f"{what}: depth of dtype {depth.dtype}; expected float or 16-bit integers")
-    depth_scale = check_depth_scale(depth_scale, what)
-    metres = depth.astype(np.float32) * np.float32(depth_scale)
-    valid = np.isfinite(metres) & (metres > 0)
-    if not valid.any():
-        raise InputError(f"{what}: depth has no valid pixel (all NaN or zero)")
-    metres[~valid] = np.nan
-    median = float(np.median(metres[valid]))
-    if median > MAX_PLAUSIBLE_DEPTH_M:
-        raise InputError(f"{what}: median depth {median:.1f} m after depth_scale={depth_scale:g} is implausible; "
-                         "for depth in millimetres pass depth_scale=0.001")
-    if median < MIN_PLAUSIBLE_DEPTH_M:
-        raise InputError(f"{what}: median depth {median:.4f} m after depth_scale={depth_scale:g} is implausible; "
-                         "depth stored in metres needs depth_scale=1 (0.001 is for millimetres)")
-    return metres
-
-
-def data_pixel_scale(data: Mapping[str, Any]) -> float | None:
-    """Metres per network-input pixel at the object plane of a data config's training images, when known.
-
-    Synthetic scenes (a ``scene.json`` under ``data.root/*/``): ``eye_z / fx`` (the camera looks straight
-    down at the plane z = 0) times the eval resize factor ``crop / output_size`` (``crop`` the dataset's
-    ``crop_size``, else the shorter image side). Cornell and Jacquard record no camera: None (the detector
-    then never rescales; see README "Use it on your robot"). Domain-randomised scenes (``scene.json`` with a
-    ``randomization`` entry) span a range of scales on purpose: None too, as no single training scale exists.
-    """
-    root = data.get("root")
-    if not root:
-        return None
-    scenes = sorted(Path(str(root)).glob("*/scene.json"))[:1]
-    if not scenes:
-        return None
-    try:
-        scene = json.loads(scenes[0].read_text())
-        if scene.get("randomization"):
-            return None
-        camera = scene["camera"]
-        metres_per_px = float(camera["eye"][2]) / float(camera["fx"])
-        crop = (data.get("dataset") or {}).get("crop_size") or min(int(camera["width"]), int(camera["height"]))
-        return metres_per_px * float(crop) / float(data.get("output_size", 300))
-    except (OSError, KeyError, TypeError, ValueError, IndexError):
-        return None
 
 
 @dataclass
@@ -205,44 +125,44 @@ class GraspDetector:
         crop_size: side of the centre crop in input pixels (wins over ``rescale``); None: see the module doc.
         threshold: smallest q of a reported grasp; None: the checkpoint's.
         depth_window: radius (pixels) of the depth median at a grasp centre.
-        runtime: ``"torch"`` (eager PyTorch, ``device`` and ``precision`` as given) or ``"onnxruntime"``
-            (the net exported to ONNX through a temporary file and run by ONNX Runtime on the CPU, fp32,
-            torch's thread count: 1.03-1.3× faster than eager fp32 for ``effgrasp_lite`` on a CPU without
-            bf16 units, `benchmarks/RESULTS.md`).
+        runtime: ``"torch"`` (eager PyTorch, ``device`` and ``precision`` as given), ``"onnxruntime"`` or
+            ``"openvino"`` (the net exported to ONNX and run on the CPU with torch's thread count,
+            `effgrasp.runtime`): ``precision`` None / ``"32-true"`` runs fp32 (ONNX Runtime fp32: 1.03-1.3×
+            faster than eager fp32 for ``effgrasp_lite`` on a CPU without bf16 units, `benchmarks/RESULTS.md`),
+            ``precision="int8"`` quantises the net statically when the detector is built.
+        calibration: int8 only, what the activation ranges are measured on: None (`effgrasp.runtime.
+            synthetic_calibration`: built-in synthetic scenes with this checkpoint's modality, size and
+            depth normalisation), network inputs ``(N, C, S, S)`` float32, or frames ``[(rgb, depth), ...]``
+            (arrays as `detect` takes them, depth in metres; preprocessed like `detect` without intrinsics).
+        quantized_to: int8 only: keep the quantised model in this file (``.onnx`` / ``.xml``) instead of a
+            temporary one (`write_sidecar` then describes it).
+        session: a session of an already quantised model (what `from_checkpoint` passes for a model file
+            with its sidecar; ``net`` is then None).
 
     ``timings`` holds the per-stage wall times (ms) of the last call: ``preprocess``, ``net``, ``decode``,
     ``backproject``.
     """
 
-    def __init__(self, net: nn.Module, info: Mapping[str, Any], device: str | torch.device = "cpu",
+    def __init__(self, net: nn.Module | None, info: Mapping[str, Any], device: str | torch.device = "cpu",
                  precision: str | None = None, rescale: str = "auto", crop_size: float | None = None,
-                 threshold: float | None = None, depth_window: int = 3, runtime: str = "torch") -> None:
+                 threshold: float | None = None, depth_window: int = 3, runtime: str = "torch",
+                 calibration: Any = None, quantized_to: str | Path | None = None, session: Any = None) -> None:
         if rescale not in RESCALE_MODES:
             raise InputError(f"rescale={rescale!r}: expected one of {', '.join(RESCALE_MODES)}")
-        if runtime not in RUNTIMES:
-            raise InputError(f"runtime={runtime!r}: expected one of {', '.join(RUNTIMES)}")
+        precision = check_runtime(runtime, precision, device)  # InputError: runtime, int8 on torch, device
         self.device = torch.device(device)
-        if precision is not None:
+        if runtime == "torch" and precision is not None:
             precision = canonical_precision(precision)  # ConfigError for a name Lightning does not know
-        if runtime == "onnxruntime" and (self.device.type != "cpu" or precision not in (None, "32-true")):
-            raise InputError(f"runtime=onnxruntime runs fp32 on the CPU: got device={device}, "
-                             f"precision={precision} (use runtime=torch for these)")
         self.info = dict(info)
         data = self.info.get("data", {}) or {}
         self.modality = str(data.get("modality", "rgbd"))
         self.depth_norm = str(data.get("depth_norm", "mean"))  # checkpoints before depth_norm: mean
         self.output_size = int(data.get("output_size", 300))
         self.runtime = runtime
-        self.session = None
-        if runtime == "onnxruntime":
-            from effgrasp.export import OUTPUT_NAMES, onnx_session
-
-            self.session = onnx_session(net.eval(), MODALITY_CHANNELS[self.modality], self.output_size)
-            self.session_outputs = list(OUTPUT_NAMES)
-            precision = "32-true"
-        self.net = prepare_net(net.to(self.device).eval(), precision)
+        self.session = session
+        self.calibration: dict[str, Any] | None = None  # int8: the calibration set's description
         self.pixel_scale_m = self.info.get("pixel_scale_m")
-        self.precision = precision
+        self.precision = {"fp32": "32-true"}.get(precision, precision)
         self.rescale = rescale
         self.crop_size = crop_size
         self.depth_window = int(depth_window)
@@ -252,15 +172,93 @@ class GraspDetector:
         if threshold is not None:
             self.decode_settings["threshold"] = float(threshold)
         self.timings: dict[str, float] = {}
+        self.net = net
+        if runtime == "torch":
+            self.net = prepare_net(net.to(self.device).eval(), precision)
+        elif self.session is None:
+            inputs = None
+            if precision == "int8":
+                inputs, self.calibration = self.calibration_inputs(calibration)
+            self.session = net_session(net.eval(), MODALITY_CHANNELS[self.modality], self.output_size, runtime,
+                                       precision, inputs, Path(quantized_to) if quantized_to else None)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", precision: str | None = None,
-                        **kwargs: Any) -> GraspDetector:
-        """Load an effgrasp checkpoint (``weights_only``); ``kwargs`` go to the constructor."""
+                        cache: bool = False, **kwargs: Any) -> GraspDetector:
+        """Load an effgrasp checkpoint (``weights_only``), or a quantised model file (``.onnx`` / ``.xml``
+        written by ``effgrasp-export precision=int8``, with its JSON sidecar); ``kwargs`` go to the constructor.
+
+        With ``precision="int8"`` a checkpoint is quantised on load; ``cache=True`` keeps the quantised model
+        next to the checkpoint (``<stem>.<runtime>-int8.onnx|xml`` + sidecar) and reuses it while the
+        checkpoint's bytes and the calibration set are the same."""
         from effgrasp.config import load_checkpoint
 
+        path = Path(path)
+        if path.suffix.lower() in (".onnx", ".xml"):
+            return cls.from_quantized(path, device=device, precision=precision, **kwargs)
+        runtime = kwargs.get("runtime", "torch")
+        cached = path.with_name(f"{path.stem}.{runtime}-int8{INT8_SUFFIX.get(runtime, '')}")
+        if cache and str(precision) == "int8" and runtime in INT8_SUFFIX and kwargs.get("calibration") is None:
+            if cached.is_file() and sidecar_matches(cached, path, runtime):
+                return cls.from_quantized(cached, device=device, precision=precision, **kwargs)
+            kwargs["quantized_to"] = cached
         net, info = load_checkpoint(path)
-        return cls(net, info, device=device, precision=precision, **kwargs)
+        detector = cls(net, info, device=device, precision=precision, **kwargs)
+        if kwargs.get("quantized_to"):
+            detector.write_sidecar(kwargs["quantized_to"], path)
+        return detector
+
+    @classmethod
+    def from_quantized(cls, model: str | Path, device: str | torch.device = "cpu", precision: str | None = "int8",
+                       runtime: str | None = None, **kwargs: Any) -> GraspDetector:
+        """A detector running a quantised model file with its sidecar (`write_sidecar`). ``runtime`` None or
+        "torch" (the default of `from_checkpoint`): the sidecar's; another runtime than the sidecar's is refused."""
+        record = read_sidecar(model)
+        if runtime not in (None, "torch", record["runtime"]):
+            raise InputError(f"{model}: quantised for runtime={record['runtime']}, not runtime={runtime}")
+        check_runtime(record["runtime"], "int8" if precision is None else precision, device)
+        if str(precision) not in ("None", "int8"):
+            raise InputError(f"{model}: an int8 model; pass precision=int8 (or none), not precision={precision}")
+        kwargs.pop("quantized_to", None)
+        kwargs.pop("calibration", None)
+        detector = cls(None, record["info"], device=device, precision="int8", runtime=record["runtime"],
+                       session=model_session(model, record["runtime"]), **kwargs)
+        detector.calibration = record.get("calibration")
+        return detector
+
+    def calibration_inputs(self, calibration: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        """``(network inputs (N, C, S, S) float32, description)`` of a ``calibration`` argument (see the class doc)."""
+        if calibration is None:
+            data = {"modality": self.modality, "output_size": self.output_size, "depth_norm": self.depth_norm}
+            return synthetic_calibration(data)
+        if isinstance(calibration, np.ndarray):
+            inputs = np.asarray(calibration, np.float32)
+            shape = (MODALITY_CHANNELS[self.modality], self.output_size, self.output_size)
+            if inputs.ndim != 4 or inputs.shape[1:] != shape or len(inputs) == 0:
+                raise InputError(f"calibration inputs have shape {inputs.shape}; expected (N, {', '.join(map(str, shape))})")
+            return inputs, {"source": "arrays", "images": len(inputs)}
+        frames = list(calibration)
+        if not frames:
+            raise InputError("calibration: no frames")
+        inputs = [self._prepare(rgb, depth, None, 1.0, f"calibration frame {i}", depth_in_metres=True)[0]
+                  for i, (rgb, depth) in enumerate(frames)]
+        return np.stack(inputs), {"source": "frames", "images": len(inputs)}
+
+    def write_sidecar(self, model: str | Path, checkpoint: str | Path | None = None) -> Path:
+        """Write the JSON sidecar of the int8 model file ``model`` this detector runs: runtime, precision, the
+        input (modality, size, depth normalisation), the checkpoint's decode settings, its pixel scale, the
+        calibration set, the layers kept fp32 and the checkpoint (path and SHA-256)."""
+        module_cfg = self.info.get("module", {}) or {}
+        record = {"runtime": self.runtime, "precision": "int8",
+                  "input": {"name": "image", "shape": [None, MODALITY_CHANNELS[self.modality], self.output_size,
+                                                       self.output_size]},
+                  "info": {"data": {"modality": self.modality, "output_size": self.output_size,
+                                    "depth_norm": self.depth_norm},
+                           "module": decode_settings(module_cfg), "pixel_scale_m": self.pixel_scale_m},
+                  "calibration": self.calibration, "fp32_layers": list(FP32_LAYERS),
+                  "checkpoint": None if checkpoint is None else {"path": str(checkpoint),
+                                                                 "sha256": file_sha256(checkpoint)}}
+        return write_sidecar(model, record)
 
     @property
     def needs_rgb(self) -> bool:
@@ -312,7 +310,7 @@ class GraspDetector:
             rgbs, depths: sequences of arrays (or None / a sequence holding None where not used).
             intrinsics: one camera for all frames, or a sequence with one per frame.
             names: what error messages call each frame (default ``frame i``).
-            depth_in_metres: the depths are already validated metres with NaN holes (`as_depth`'s output).
+            depth_in_metres: the depths are already validated metres with NaN holes (`effgrasp.frames.as_depth`'s output).
         """
         count = len(rgbs) if rgbs is not None else len(depths) if depths is not None else 0
         if count == 0:
@@ -329,8 +327,7 @@ class GraspDetector:
         batch = torch.from_numpy(np.stack([p[0] for p in prepared])).to(self.device)
         t_net = time.perf_counter()
         if self.session is not None:
-            outputs = self.session.run(self.session_outputs, {"image": batch.numpy()})
-            maps = {name: torch.from_numpy(v) for name, v in zip(self.session_outputs, outputs, strict=True)}
+            maps = {name: torch.from_numpy(v) for name, v in self.session(batch.numpy()).items()}
         else:
             with torch.no_grad():
                 maps = run_net(self.net, batch, self.precision)

@@ -7,12 +7,21 @@ bf16 autocast is a runtime choice, not part of the weights): the graph is traced
 in NCHW, run with ONNX Runtime on random input and compared with that fp32 eager network; success is
 reported only when the largest absolute difference is at most ``atol`` (1e-4).
 Inputs: ``image`` (B, C, S, S) float32; outputs ``q``, ``cos``, ``sin``, ``width``, each (B, 1, S, S).
+
+    effgrasp-export ckpt_path=FILE out=FILE precision=int8 [runtime=onnxruntime|openvino] [calib=DIR|GLOB]
+
+``precision=int8`` writes the statically quantised model (`effgrasp.runtime`: ``FILE.onnx`` for ONNX
+Runtime, ``FILE.xml`` + ``FILE.bin`` for OpenVINO) and its JSON sidecar ``FILE.json`` (runtime, modality,
+size, depth normalisation, decode settings, pixel scale, calibration set, layers kept fp32, checkpoint
+SHA-256), which `effgrasp.detector.GraspDetector.from_checkpoint` and ``effgrasp-predict ckpt_path=FILE.onnx``
+run. Calibration: ``calib`` frames paired like ``effgrasp-predict``'s folders (``depth_scale`` applies), else
+built-in synthetic scenes. Its check: the int8 q maps correlate with fp32 eager's at least
+`MIN_Q_CORRELATION` on up to 16 calibration inputs.
 """
 
 from __future__ import annotations
 
 import logging
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,53 +35,11 @@ from effgrasp.checks import check_export_config
 from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_entry_point
 from effgrasp.errors import ExportError
 from effgrasp.representation import MAP_KEYS as OUTPUT_NAMES  # the graph's outputs, the maps' order
+from effgrasp.runtime import INT8_SUFFIX, TupleOutputs, check_runtime, export_onnx
 
 log = logging.getLogger("effgrasp.export")
 
-
-class TupleOutputs(nn.Module):
-    """Wrap a grasp net so that it returns the four maps as a tuple in `OUTPUT_NAMES` order."""
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        maps = self.net(image)
-        return tuple(maps[name] for name in OUTPUT_NAMES)
-
-
-def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: int = 17) -> None:
-    """Trace ``net`` at (1, C, size, size) and write ONNX with a dynamic batch axis to ``out``."""
-    wrapped = TupleOutputs(net).eval()
-    example = torch.zeros(1, in_channels, size, size)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    dynamic = {"image": {0: "batch"}, **{name: {0: "batch"} for name in OUTPUT_NAMES}}
-    torch.onnx.export(wrapped, (example,), str(out), input_names=["image"], output_names=list(OUTPUT_NAMES),
-                      dynamic_axes=dynamic, opset_version=opset, dynamo=False)
-
-
-def onnx_session(net: nn.Module, in_channels: int, size: int, threads: int | None = None) -> Any:
-    """An ONNX Runtime CPU session of ``net``, exported by `export_onnx` through a temporary file.
-
-    Args:
-        net: a grasp network (fp32 weights).
-        in_channels, size: the input ``(B, in_channels, size, size)`` it is traced at (B is dynamic).
-        threads: intra-op threads (None: torch's current ``torch.get_num_threads()``).
-    Returns:
-        an ``onnxruntime.InferenceSession``: ``session.run(list(OUTPUT_NAMES), {"image": array})``.
-    """
-    import onnxruntime as ort
-
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "net.onnx"
-        export_onnx(net, path, in_channels, size)
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = int(threads or torch.get_num_threads())
-        options.inter_op_num_threads = 1
-        # no busy-waiting of ORT's threads after a run: they would take the CPU from the decoder that follows
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+MIN_Q_CORRELATION = 0.98  # an int8 export whose q maps agree less with fp32 is refused
 
 
 def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: int = 2,
@@ -89,9 +56,48 @@ def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: i
     return max(float(np.abs(o - e.numpy()).max()) for o, e in zip(outputs, eager, strict=True))
 
 
+def check_int8(detector: Any, net: nn.Module, inputs: np.ndarray) -> dict[str, float]:
+    """How the int8 model of ``detector`` agrees with the fp32 eager ``net`` on ``inputs`` ``(N, C, S, S)``:
+    ``{"q_correlation", "max_abs_diff_q"}`` (Pearson correlation of the q maps over all pixels; largest |Δq|)."""
+    with torch.no_grad():
+        eager = net.eval()(torch.from_numpy(inputs))["q"].numpy().ravel()
+    int8 = np.concatenate([detector.session(inputs[i:i + 1])["q"].ravel() for i in range(len(inputs))])
+    return {"q_correlation": float(np.corrcoef(int8, eager)[0, 1]), "max_abs_diff_q": float(np.abs(int8 - eager).max())}
+
+
+def export_int8(cfg: DictConfig) -> dict:
+    """``precision=int8``: quantise ``cfg.ckpt_path`` for ``cfg.runtime`` (calibrated on ``cfg.calib`` frames or
+    the built-in synthetic scenes), write the model and its JSON sidecar, and check its q maps against fp32 on
+    up to 16 calibration inputs (an `ExportError` below `MIN_Q_CORRELATION`)."""
+    from effgrasp.detector import GraspDetector
+    from effgrasp.predict import calibration_frames
+
+    runtime = str(cfg.get("runtime", "onnxruntime"))
+    out = Path(cfg.out).with_suffix(INT8_SUFFIX.get(runtime, Path(cfg.out).suffix))
+    net, info = load_checkpoint(cfg.ckpt_path)
+    modality = str(info.get("data", {}).get("modality", "rgbd"))
+    frames = (calibration_frames(str(cfg.calib), float(cfg.get("depth_scale", 1.0)), modality)
+              if cfg.get("calib") else None)
+    detector = GraspDetector(net, info, runtime=runtime, precision="int8", calibration=frames, quantized_to=out,
+                             crop_size=cfg.get("crop_size"))
+    sidecar = detector.write_sidecar(out, cfg.ckpt_path)
+    check_inputs, _ = detector.calibration_inputs(frames)
+    agreement = check_int8(detector, net, check_inputs[:16])
+    if not agreement["q_correlation"] >= MIN_Q_CORRELATION:
+        raise ExportError(f"{out}: int8 q maps correlate {agreement['q_correlation']:.3f} < {MIN_Q_CORRELATION} with "
+                          "fp32 on the calibration inputs; calibrate on frames like yours (calib=DIR|GLOB)")
+    print(f"exported {out} ({runtime} int8, sidecar {sidecar.name}): q correlation with fp32 "
+          f"{agreement['q_correlation']:.4f} on {min(len(check_inputs), 16)} calibration inputs")
+    return {"out": str(out), "sidecar": str(sidecar), "runtime": runtime, "precision": "int8", **agreement}
+
+
 def export(cfg: DictConfig) -> dict:
-    """Export ``cfg.ckpt_path`` to ``cfg.out`` and check it; returns ``{"out", "max_abs_diff"}``."""
+    """Export ``cfg.ckpt_path`` to ``cfg.out`` and check it; returns ``{"out", "max_abs_diff"}`` (fp32) or
+    `export_int8`'s record (``precision=int8``)."""
     check_export_config(cfg)
+    precision = check_runtime(str(cfg.get("runtime", "onnxruntime")), cfg.get("precision"))
+    if precision == "int8":
+        return export_int8(cfg)
     net, info = load_checkpoint(cfg.ckpt_path)
     data = info.get("data", {})
     in_channels = modality_channels(data.get("modality", "rgbd"))

@@ -18,18 +18,9 @@ with ``*``, ``?``, ``[`` or ``**``, quoted for the shell): images are processed 
 with a progress bar, one ``<stem>_grasps.json`` per image (the PNGs only with ``save_images=true``) plus
 ``predict_summary.json`` (images, seconds, images/s, one line per image, and under ``failed`` each frame that
 could not be used, with its files and a one-line reason: the other frames go on). A frame whose JSON is
-already in ``out`` is not predicted again, so a rerun resumes. Pairing rule:
-
-- RGB files: ``.png``/``.jpg``/``.jpeg``; depth files: ``.tiff``/``.tif``/``.npy``, or a ``.png`` whose
-  name ends in a depth tag. When ``rgb`` and ``depth`` name the same folder or pattern, a file's role comes
-  from its name; otherwise every image file ``depth`` matches is a depth image. Files named
-  ``*_mask``, ``*_grasps`` and ``*_maps`` are ignored.
-- The pairing key of a file is its name without extension and without one role tag at its end
-  (case-insensitive): RGB tags ``_rgb -rgb _color _colour _image``, depth tags ``_perfect_depth
-  _stereo_depth _depth -depth``; Cornell's ``pcdNNNNr`` / ``pcdNNNNd`` pair on ``pcdNNNN``. An RGB file and a
-  depth file pair when their keys are equal; each RGB file needs exactly one depth partner (when depth is
-  given), and two files of one role with the same key are refused (pick one with a glob, e.g.
-  ``depth='scenes/*/*_perfect_depth.tiff'``). Outputs are named after the RGB file (the depth file without RGB).
+already in ``out`` is not predicted again, so a rerun resumes. Which files are RGB, which depth and which
+pair (by name: ``0_a_RGB.png`` + ``0_a_perfect_depth.tiff``, Cornell's ``pcdNNNNr`` + ``pcdNNNNd``): the
+pairing rule in `effgrasp.pairing`. Outputs are named after the RGB file (the depth file without RGB).
 
 Depth: TIFF (float metres), NPY, or 16-bit PNG; ``depth_scale`` multiplies the stored values to give
 metres (0.001 for millimetres); a camera file's own ``depth_scale`` is used when ``depth_scale=`` is left at
@@ -41,11 +32,9 @@ predicts every frame again).
 
 from __future__ import annotations
 
-import glob
 import json
 import logging
 import math
-import re
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -55,31 +44,19 @@ import cv2
 import hydra
 import numpy as np
 import tifffile
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from effgrasp.camera import Intrinsics, load_camera_file, parse_intrinsics
-from effgrasp.checks import _check, _int_at_least, check_predict_config, image_header_shape
-from effgrasp.config import CONF_DIR, run_entry_point
-from effgrasp.detector import (
-    RESCALE_MODES,
-    RUNTIMES,
-    Detection,
-    GraspDetector,
-    as_depth,
-    as_rgb,
-    check_depth_scale,
-)
+from effgrasp.checks import check_detector_config, check_predict_config, image_header_shape
+from effgrasp.config import CONF_DIR, load_checkpoint, run_entry_point
+from effgrasp.detector import Detection, GraspDetector
 from effgrasp.errors import InputError
+from effgrasp.frames import as_depth, as_rgb, check_depth_scale
+from effgrasp.pairing import is_many, pair_inputs
 from effgrasp.viz import draw_grasps, save_maps
 
 log = logging.getLogger("effgrasp.predict")
 
-RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
-DEPTH_SUFFIXES = (".tiff", ".tif", ".npy")
-RGB_TAGS = ("_rgb", "-rgb", "_color", "_colour", "_image")
-DEPTH_TAGS = ("_perfect_depth", "_stereo_depth", "_depth", "-depth")
-IGNORED_TAGS = ("_mask", "_grasps", "_maps")
-CORNELL_NAME = re.compile(r"^(pcd\d+)([rd])$", re.IGNORECASE)
 SUMMARY_NAME = "predict_summary.json"
 
 
@@ -134,7 +111,7 @@ def read_depth_input(path: Path, depth_scale: float, max_pixels: int) -> np.ndar
     """A depth image (TIFF / NPY / 16-bit PNG) as (H, W) float32 metres, holes (0, NaN, inf) as NaN.
 
     Refuses (with `InputError`): more than ``max_pixels`` pixels (checked from the header, before the
-    pixels are decoded), and what `effgrasp.detector.as_depth` refuses (8-bit or non-numeric data, no
+    pixels are decoded), and what `effgrasp.frames.as_depth` refuses (8-bit or non-numeric data, no
     valid pixel, an implausible median depth after ``depth_scale``). The detector inpaints the holes
     for the network.
     """
@@ -177,80 +154,19 @@ def read_frame(rgb_path: Path | None, depth_path: Path | None, depth_scale: floa
     return rgb, depth
 
 
-# ----------------------------------------------------------------------------------------------- pairing
-
-
-def is_pattern(value: str) -> bool:
-    """True when ``value`` is a glob pattern (holds ``*``, ``?`` or ``[``)."""
-    return any(ch in value for ch in "*?[")
-
-
-def is_many(value: str | None) -> bool:
-    """True when ``value`` names several images: a directory or a glob pattern."""
-    return bool(value) and (is_pattern(str(value)) or Path(str(value)).is_dir())
-
-
-def list_files(source: str) -> list[Path]:
-    """The files a directory holds (not recursive) or a glob pattern matches (``**`` recursive), sorted."""
-    if is_pattern(source):
-        found = [Path(p) for p in glob.glob(source, recursive=True)]
-    else:
-        found = list(Path(source).iterdir())
-    return sorted(p for p in found if p.is_file())
-
-
-def split_role(path: Path) -> tuple[str | None, str]:
-    """``(role, key)`` of an image file by its name: role ``"rgb"``, ``"depth"`` or None (not an input)."""
-    stem, suffix = path.stem, path.suffix.lower()
-    lower = stem.lower()
-    if suffix not in RGB_SUFFIXES + DEPTH_SUFFIXES or lower.endswith(IGNORED_TAGS):
-        return None, stem
-    cornell = CORNELL_NAME.match(stem)
-    if cornell:
-        return ("rgb" if cornell.group(2).lower() == "r" else "depth"), cornell.group(1)
-    for tag in DEPTH_TAGS:
-        if lower.endswith(tag):
-            return "depth", stem[:-len(tag)]
-    if suffix in DEPTH_SUFFIXES:
-        return "depth", stem
-    for tag in RGB_TAGS:
-        if lower.endswith(tag):
-            return "rgb", stem[:-len(tag)]
-    return "rgb", stem
-
-
-def pair_inputs(rgb: str | None, depth: str | None) -> list[tuple[str, Path | None, Path | None]]:
-    """``(output stem, rgb file or None, depth file or None)`` for a folder / glob input (rule: module doc)."""
-    same = bool(rgb) and bool(depth) and str(rgb) == str(depth)
-    by_role: dict[str, dict[str, Path]] = {"rgb": {}, "depth": {}}
-    for role, source in (("rgb", rgb), ("depth", depth)):
-        if not source:
-            continue
-        if not is_many(str(source)):
-            raise InputError(f"{source}: give both rgb and depth as folders or globs, or both as files")
-        for path in list_files(str(source)):
-            found, key = split_role(path)
-            if found is None or (role == "rgb" and found != "rgb") or (same and found != role):
-                continue
-            if key in by_role[role]:
-                raise InputError(f"{path}: pairs like {by_role[role][key]} (key {key!r}); "
-                                 f"select one {role} file per image with a glob")
-            by_role[role][key] = path
-    rgbs, depths = by_role["rgb"], by_role["depth"]
-    if rgb and not rgbs:
-        raise InputError(f"{rgb}: no RGB image (.png/.jpg) found")
-    if depth and not depths:
-        raise InputError(f"{depth}: no depth image (.tiff/.npy or *_depth.png) found")
-    if rgb and depth:
-        unpaired = sorted(set(rgbs) - set(depths))
-        if unpaired:
-            raise InputError(f"{rgbs[unpaired[0]]}: no depth file pairs with it (key {unpaired[0]!r}; "
-                             f"{len(unpaired)} RGB files unpaired); see the pairing rule in `effgrasp-predict`'s doc")
-        keys = sorted(rgbs)
-        return [(rgbs[key].stem, rgbs[key], depths[key]) for key in keys]
-    if rgb:
-        return [(path.stem, path, None) for _, path in sorted(rgbs.items())]
-    return [(path.stem, None, path) for _, path in sorted(depths.items())]
+def calibration_frames(calib: str, depth_scale: float, modality: str, max_pixels: int = 50_000_000
+                       ) -> list[tuple[np.ndarray | None, np.ndarray | None]]:
+    """The int8 calibration frames of ``calib`` (a folder or glob, paired as `pair_inputs` pairs a folder given
+    as both ``rgb`` and ``depth``; a depth-only ``modality`` may also name depth images alone), read like
+    predict's inputs: ``[(rgb (H, W, 3) uint8 or None, depth (H, W) float32 metres or None), ...]``."""
+    try:
+        pairs = pair_inputs(calib, calib)
+    except InputError:
+        if "rgb" in modality:
+            raise
+        pairs = pair_inputs(None, calib)
+    return [read_frame(rgb if "rgb" in modality else None, depth if "d" in modality else None, depth_scale,
+                       max_pixels) for _, rgb, depth in pairs]
 
 
 # ----------------------------------------------------------------------------------------------- outputs
@@ -344,14 +260,6 @@ def file_depth_scale(record: dict, path: str, given: float) -> float:
     return scale
 
 
-def check_detector_config(cfg: DictConfig) -> None:
-    """Validate the keys `effgrasp-predict` adds to the detector: rescale, batch_size, depth_window."""
-    _check(cfg, "", "rescale", lambda v: v in (*RESCALE_MODES, False), "auto or off")
-    _check(cfg, "", "batch_size", _int_at_least(1), "integer >= 1")
-    _check(cfg, "", "depth_window", _int_at_least(0), "integer >= 0")
-    _check(cfg, "", "runtime", lambda v: v in RUNTIMES, " or ".join(RUNTIMES))
-
-
 def check_inputs_for(detector: GraspDetector, cfg: DictConfig, intrinsics: Intrinsics | None, form: str) -> None:
     """Refuse, before any image is read, inputs that the checkpoint's modality (or the camera) lacks;
     ``form`` names what the command line should give (``FILE``, ``DIR|GLOB``)."""
@@ -363,14 +271,34 @@ def check_inputs_for(detector: GraspDetector, cfg: DictConfig, intrinsics: Intri
         raise InputError(f"intrinsics without depth: metric grasps need depth={form} (or drop intrinsics/camera)")
 
 
+def lightning_precision_view(cfg: DictConfig) -> DictConfig:
+    """``cfg`` as `check_predict_config` (Lightning's precision names only) should see it: with
+    ``precision=int8`` a copy whose precision is null, int8 being checked with the runtime and the device by
+    `effgrasp.runtime.check_runtime` when the detector is built."""
+    if str(cfg.get("precision")) != "int8":
+        return cfg
+    view = cfg.copy()
+    with open_dict(view):
+        view.precision = None
+    return view
+
+
 def build_detector(cfg: DictConfig) -> GraspDetector:
     """The `GraspDetector` of ``cfg.ckpt_path`` with the config's precision, rescale, crop and threshold."""
     rescale = cfg.get("rescale", "auto")
+    extra: dict[str, Any] = {}
+    if str(cfg.get("precision")) == "int8":  # a .ckpt is quantised on load, on calib's frames if given
+        extra["cache"] = bool(cfg.get("cache_int8", False))
+        if cfg.get("calib"):
+            _, info = load_checkpoint(cfg.ckpt_path)
+            extra["calibration"] = calibration_frames(cfg.calib, float(cfg.get("depth_scale", 1.0)),
+                                                      str(info["data"].get("modality", "rgbd")),
+                                                      int(cfg.get("max_pixels", 50_000_000)))
     return GraspDetector.from_checkpoint(
         cfg.ckpt_path, device=str(cfg.get("device", "cpu")), precision=cfg.get("precision"),
         rescale="off" if rescale is False else str(rescale), crop_size=cfg.get("crop_size"),
         threshold=cfg.get("threshold"), depth_window=int(cfg.get("depth_window", 3)),
-        runtime=str(cfg.get("runtime", "torch")))
+        runtime=str(cfg.get("runtime", "torch")), **extra)
 
 
 # ----------------------------------------------------------------------------------------------- entry
@@ -381,7 +309,7 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
 
     One image: print and return the grasp list. Folders / globs: return the summary (`predict_many`).
     """
-    check_predict_config(cfg)
+    check_predict_config(lightning_precision_view(cfg))
     check_detector_config(cfg)
     if is_many(cfg.get("rgb")) or is_many(cfg.get("depth")):
         return predict_many(cfg)

@@ -1,4 +1,5 @@
-"""The import graph of ``effgrasp/`` (module-level and function-level imports alike) has no cycle."""
+"""The import graph of ``effgrasp/`` (module-level and function-level imports alike) has no cycle, and no
+module takes another's private names (``from effgrasp.x import _name``, ``x._name``)."""
 
 from __future__ import annotations
 
@@ -80,3 +81,59 @@ def test_find_cycle_detects_a_cycle() -> None:
 def test_no_import_cycle() -> None:
     cycle = find_cycle(import_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def is_private(name: str) -> bool:
+    """A module-private name: one leading underscore (``_check``), not a dunder (``__version__``)."""
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_imports(source: str, module: str) -> list[str]:
+    """``"line: name"`` for each private name that ``source`` (the text of effgrasp ``module``) takes from
+    another effgrasp module: ``from effgrasp.x import _name``, or ``alias._name`` on a module it imported
+    (``import effgrasp.x as alias``, ``from effgrasp import x``)."""
+    found: list[str] = []
+    modules: set[str] = set()  # local names bound to effgrasp modules
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolve against the importing module's package
+                package = module.split(".")[: len(module.split(".")) - node.level]
+                base = ".".join(package + ([node.module] if node.module else []))
+            if base.split(".")[0] != "effgrasp" or base == module:
+                continue
+            for alias in node.names:
+                if is_private(alias.name):
+                    found.append(f"{node.lineno}: from {base} import {alias.name}")
+                elif (PACKAGE.parent / Path(*f"{base}.{alias.name}".split("."))).with_suffix(".py").is_file():
+                    modules.add(alias.asname or alias.name)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "effgrasp" and alias.name != module:
+                    modules.add(alias.asname or alias.name)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and is_private(node.attr):
+            owner = ast.unparse(node.value)
+            if owner in modules:
+                found.append(f"{node.lineno}: {owner}.{node.attr}")
+    return found
+
+
+def test_the_private_import_check_sees_both_forms() -> None:
+    source = ("from effgrasp.checks import _check, check_run_dir\nimport effgrasp.data.files as files\n"
+              "from effgrasp.data import cache\nfrom effgrasp.errors import __doc__\n"
+              "files._imread(1)\ncache._key()\nself._private\n")
+    assert private_imports(source, "effgrasp.predict") == [
+        "1: from effgrasp.checks import _check", "5: files._imread", "6: cache._key"]
+    assert private_imports("from ._x import y\nfrom . import _z\n", "effgrasp.data.base") == [
+        "2: from effgrasp.data import _z"]
+
+
+def test_no_private_name_is_imported_across_modules() -> None:
+    offences = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        offences += [f"{path.relative_to(PACKAGE.parent)}:{hit}"
+                     for hit in private_imports(path.read_text(), _module_name(path))]
+    assert not offences, ("private names used outside their module (make them public, or move the code "
+                          "that needs them): " + "; ".join(offences))
