@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,8 @@ import torch
 from torch import nn
 
 from effgrasp.metrics import rate_with_interval
-from experiments.real_figures import evaluate_all
+from experiments.real_figures import datasets as real_datasets
+from experiments.real_figures import evaluate_all, write_tables
 
 SYNTHETIC_SEED = 4_242
 
@@ -61,16 +61,10 @@ def evaluated_as(net: nn.Module) -> Iterator[None]:
 
 
 def datasets(args: argparse.Namespace, synthetic: Path) -> dict[str, list[str]]:
-    """``{column: effgrasp-eval overrides}`` of the datasets given (real ones only when their root is)."""
-    found: dict[str, list[str]] = {}
-    if args.cornell:
-        found["Cornell"] = ["data=cornell", f"data.root={args.cornell}"]
-    if args.jacquard:
-        found["Jacquard perfect"] = ["data=jacquard", f"data.root={args.jacquard}"]
-        found["Jacquard stereo"] = ["data=jacquard", f"data.root={args.jacquard}", "data.dataset.depth=stereo"]
-    found["synthetic test"] = ["data=synthetic", f"data.root={synthetic}", "data.test_root=null",
-                               "data.dataset.depth=stereo"]
-    return found
+    """``{column: effgrasp-eval overrides}`` of the datasets given (real ones only when their root is), with the
+    synthetic test scenes always (`experiments.real_figures.datasets`)."""
+    return real_datasets(argparse.Namespace(cornell=args.cornell, jacquard=args.jacquard, synthetic=synthetic),
+                         synthetic_name="synthetic test")
 
 
 def networks(checkpoint: Path, runtimes: list[str]) -> dict[str, nn.Module]:
@@ -125,11 +119,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
                 run_dir = args.out / dataset.replace(" ", "_") / label.replace(" ", "_")
                 row[label] = evaluate_all(args.checkpoint, overrides, run_dir)
             print(f"{dataset} {label}: {rate_with_interval(row[label]['correct'], row[label]['n'])}", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
     record = {"checkpoint": str(args.checkpoint), "synthetic": str(synthetic), "results": results}
-    (args.out / "int8_accuracy.json").write_text(json.dumps(record, indent=1))
-    (args.out / "int8_accuracy.md").write_text(markdown(results))
-    print(markdown(results))
+    write_tables(args.out, "int8_accuracy", record, markdown(results))
     return results
 
 

@@ -19,8 +19,9 @@ from typing import Any
 from effgrasp.metrics import rate_with_interval, wilson_interval
 
 
-def datasets(args: argparse.Namespace) -> dict[str, list[str]]:
-    """``{column name: effgrasp-eval overrides}`` of the datasets given."""
+def datasets(args: argparse.Namespace, synthetic_name: str = "synthetic") -> dict[str, list[str]]:
+    """``{column name: effgrasp-eval overrides}`` of the datasets given (``args.cornell``, ``.jacquard``,
+    ``.synthetic``: roots or None; the synthetic column is called ``synthetic_name``)."""
     found: dict[str, list[str]] = {}
     if args.cornell:
         found["Cornell"] = ["data=cornell", f"data.root={args.cornell}"]
@@ -28,7 +29,7 @@ def datasets(args: argparse.Namespace) -> dict[str, list[str]]:
         found["Jacquard perfect"] = ["data=jacquard", f"data.root={args.jacquard}"]
         found["Jacquard stereo"] = ["data=jacquard", f"data.root={args.jacquard}", "data.dataset.depth=stereo"]
     if args.synthetic:
-        found["synthetic"] = ["data=synthetic", f"data.root={args.synthetic}", "data.test_root=null",
+        found[synthetic_name] = ["data=synthetic", f"data.root={args.synthetic}", "data.test_root=null",
                               "data.dataset.depth=stereo"]
     return found
 
@@ -85,11 +86,16 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
             run_dir = args.out / checkpoint.stem / name.replace(" ", "_")
             row[name] = evaluate_all(checkpoint, overrides, run_dir, args.precision)
             print(f"{checkpoint} {name}: {rate_with_interval(row[name]['correct'], row[name]['n'])}", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "real_figures.json").write_text(json.dumps(results, indent=1))
-    (args.out / "real_figures.md").write_text(markdown(results))
-    print(markdown(results))
+    write_tables(args.out, "real_figures", results, markdown(results))
     return results
+
+
+def write_tables(out: Path, stem: str, record: dict[str, Any], text: str) -> None:
+    """``<out>/<stem>.json`` (``record``) and ``<out>/<stem>.md`` (``text``, also printed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.json").write_text(json.dumps(record, indent=1))
+    (out / f"{stem}.md").write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":
