@@ -42,7 +42,9 @@ TTA_MIN ?= 30
 bench-tta: $(STAMP)
 	$(PY) benchmarks/time_to_accuracy.py --budget-min $(TTA_MIN)
 
-# Synthetic pretraining into weights/ (effgrasp/pretrain.py; e.g. PRETRAIN_ARGS="--budget-min 60 --scenes 4000").
+# Synthetic pretraining (effgrasp/pretrain.py) into outputs/pretrain/weights/ (copy a file to weights/ to ship it); resumes an
+# interrupted run. The shipped file: PRETRAIN_ARGS="--scenes 2000 --test-scenes 200 --budget-min 55 --model effgrasp_lite
+# --modalities d --train-override data.depth_norm=table" (weights/README.md).
 .PHONY: pretrain
 pretrain: $(STAMP)
 	$(PY) -m effgrasp.pretrain $(PRETRAIN_ARGS)
