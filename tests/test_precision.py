@@ -268,6 +268,35 @@ def test_module_logs_val_select_from_its_own_acc_and_loss():
     json.dumps(logged)  # plain numbers
 
 
+def test_trained_net_gives_the_same_grasps_in_fp32_and_bf16(synthetic_root):
+    """The CI-sized half of the fp32-vs-bf16 check (the demo-sized runs below stay in ``make test-full``): the
+    shipped pretrained net on generated scenes under bf16 autocast gives q maps that correlate ≥ 0.99 with fp32
+    and the same top-1 grasp centre (within 2 px) on most scenes."""
+    from pathlib import Path
+
+    from effgrasp.config import load_checkpoint
+    from effgrasp.data.jacquard import JacquardDataset
+
+    weights = Path(__file__).resolve().parents[1] / "weights" / "effgrasp_lite-d.ckpt"
+    net, info = load_checkpoint(weights)
+    net.eval()
+    data = info["data"]
+    dataset = JacquardDataset(synthetic_root / "test", output_size=int(data["output_size"]), modality="d",
+                              depth_norm=data.get("depth_norm", "mean"), cache=None)
+    images = torch.stack([dataset[i]["image"] for i in range(len(dataset))])
+    with torch.no_grad():
+        full = net(images)["q"].flatten(1)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            half = net(images)["q"].float().flatten(1)
+    correlation = torch.nn.functional.cosine_similarity(full - full.mean(1, keepdim=True),
+                                                        half - half.mean(1, keepdim=True), dim=1)
+    assert bool((correlation >= 0.99).all()), correlation
+    side = int(data["output_size"])
+    first, second = full.argmax(1), half.argmax(1)  # each scene's peak, flat index into (side, side)
+    shift = torch.maximum((first % side - second % side).abs(), (first // side - second // side).abs())
+    assert len(shift) == len(dataset) and (shift <= 2).float().mean() >= 0.8, shift
+
+
 @pytest.mark.slow
 def test_demo_sized_runs_agree_in_fp32_and_bf16(tmp_path):
     """`make demo`-sized runs (same scenes, epochs and seed, no time cap) in fp32 and in bf16-mixed reach test
@@ -289,7 +318,6 @@ def test_demo_sized_runs_agree_in_fp32_and_bf16(tmp_path):
     assert abs(results["32-true"] - results["bf16-mixed"]) <= 0.03, results
 
 
-@pytest.mark.slow
 def test_compiled_module_keeps_checkpoint_keys_and_outputs():
     """``module.compile=true`` compiles the net in place: same state-dict keys (checkpoints interchangeable),
     same maps as the eager net."""
