@@ -42,7 +42,7 @@ def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path) -> l
         "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
         f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
         f"++trainer.max_time={trainer_max_time(args.budget_min)}",
-        f"seed={args.seed}", f"paths.output_dir={run_dir}", *args.train_override,
+        f"seed={args.seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}", *args.train_override,
     ]
 
 
@@ -85,11 +85,12 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
   families (ids divisible by 5) as the test part ({n.get('test')}); {args.res}² renders resized to
   {args.output_size}², seed {args.seed}; generation took {generation_s / 60:.1f} min (0 = reused).
 - Randomised per scene (`effgrasp/synth/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
-  300² (gripper openings ≈ 5-145 px), FOV 40-70°, camera tilt ≤ 5°, principal point ±6 px, table height and tilt
-  ≤ 2°, 1-2 objects of 3-15 cm plus flat clutter, table colour / texture, lighting, white balance, gamma, noise.
-- Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: noise growing with distance,
-  quantisation, missing pixels at discontinuities and random holes, inpainted by the reader as real files are);
-  labels come from the perfect depth.
+  300², FOV 40-70°, camera tilt 0-50° at any azimuth, principal point ±6 px; a finite table over a floor with a
+  wall and clutter beyond it in 70 % of the scenes (else the endless plane); 1-2 objects of 3-15 cm plus flat
+  plates, table colour / texture, lighting, white balance, gamma, noise.
+- Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: a stereo or structured-light model,
+  or none, as z or Euclidean range; holes inpainted by the reader as real files are), normalised with
+  `data.depth_norm={args.depth_norm}`; labels come from the perfect depth.
 
 ## Budget and figures
 At most {args.budget_min:g} min of training per file on this machine's CPU at the default precision
@@ -135,6 +136,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--depth-norm", default="table", choices=["mean", "table"],
+                        help="the depth input's normalisation (data.depth_norm; table: view-robust, the shipped file's)")
     parser.add_argument("--data-dir", default="data/synthetic-randomized", help="where the scenes are kept")
     parser.add_argument("--runs-dir", default="outputs/pretrain/runs",
                         help="where the training runs go; a run found there is resumed (or reused when finished)")
