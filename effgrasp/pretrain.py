@@ -154,11 +154,10 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     from hydra import compose, initialize_config_dir
 
     from effgrasp.config import CONF_DIR, write_json
+    from effgrasp.synth.generate import ensure_scenes
     from effgrasp.train import train
 
     data_dir, out = Path(args.data_dir), Path(args.out)
-    from effgrasp.synth.generate import ensure_scenes
-
     generation_s = ensure_scenes(data_dir / "train", args.scenes, res=args.res, seed=args.seed, objects="train",
                                  randomize=True, progress=False)
     generation_s += ensure_scenes(data_dir / "test", args.test_scenes, res=args.res, seed=args.seed + 1,
@@ -169,19 +168,13 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
         overrides = train_overrides(args, modality, run_dir)
         if (run_dir / "metrics.json").is_file():
             log.info("%s finished earlier: reusing it", run_dir)
-            runs.append(finished_run(args, modality, run_dir, out, command, overrides))
-            continue
-        if (run_dir / "checkpoints" / "last.ckpt").is_file():  # interrupted: resume (ckpt_path=last semantics)
-            log.info("resuming %s from its last checkpoint", run_dir)
-            overrides.append("ckpt_path=last")
-        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            metrics = train(compose(config_name="train", overrides=overrides), overrides=overrides)
-        selected = Path(metrics["checkpoint"] or run_dir / "checkpoints" / "last.ckpt")
-        name = f"{args.model}-{modality}.ckpt"
-        extra = {"command": command, "overrides": overrides, "metrics": metrics}
-        written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
-        runs.append({"file": name, "metrics": metrics, "run_dir": str(run_dir), **written})
-        log.info("wrote %s (%d bytes) from %s", out / name, written["bytes"], selected)
+        else:
+            if (run_dir / "checkpoints" / "last.ckpt").is_file():  # interrupted: resume (ckpt_path=last semantics)
+                log.info("resuming %s from its last checkpoint", run_dir)
+                overrides.append("ckpt_path=last")
+            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+                train(compose(config_name="train", overrides=overrides), overrides=overrides)
+        runs.append(finished_run(args, modality, run_dir, out, command, overrides))
     write_card_block(out / "README.md", model_card(args, runs, generation_s, command))
     write_json(Path(args.runs_dir) / "pretrain.json", {"runs": runs, "generation_s": generation_s})
     return runs
@@ -189,12 +182,13 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
 
 def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Path, command: str,
                  overrides: list[str]) -> dict[str, Any]:
-    """The weights-file record of a run that finished earlier (its ``metrics.json`` is there)."""
+    """Write the weights file of a finished run (its ``metrics.json`` is there) and return its record."""
     metrics = json.loads((run_dir / "metrics.json").read_text())
     selected = Path(metrics.get("checkpoint") or run_dir / "checkpoints" / "last.ckpt")
     name = f"{args.model}-{modality}.ckpt"
     extra = {"command": command, "overrides": overrides, "metrics": metrics}
     written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
+    log.info("wrote %s (%d bytes) from %s", out / name, written["bytes"], selected)
     return {"file": name, "metrics": metrics, "run_dir": str(run_dir), **written}
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shutil
 import tempfile
 import time
 from collections.abc import Sequence
@@ -283,13 +284,12 @@ def ensure_scenes(out: str | Path, scenes: int, **settings: Any) -> float:
         log.info("reusing %d scenes in %s", scenes, out)
         return 0.0
     if out.is_dir():
-        import shutil
-
         for folder in [p for p in out.iterdir() if (p / "scene.json").is_file()]:
             shutil.rmtree(folder)
         manifest.unlink(missing_ok=True)
     started = time.time()
     generate_scenes(out, scenes, **settings)
     manifest.write_text(json.dumps(wanted, indent=1, sort_keys=True))
-    log.info("generated %d scenes in %s in %.0f s", scenes, out, time.time() - started)
-    return time.time() - started
+    spent = time.time() - started
+    log.info("generated %d scenes in %s in %.0f s", scenes, out, spent)
+    return spent
