@@ -194,8 +194,9 @@ def check_predict_config(cfg: DictConfig) -> None:
     _check(cfg, "", "max_pixels", _int_at_least(1), "integer >= 1")
     _check(cfg, "", "crop_size", lambda v: v is None or (_is_int(v) and v >= 1), "integer >= 1 or null")
     _check(cfg, "", "threshold", lambda v: v is None or _is_number(v), "number or null")
-    _check(cfg, "", "precision", lambda v: v is None or _is_precision(runs_outside_lightning=True)(v),
-           f"{PRECISION_EXPECTED} or null")
+    # int8 is a runtime precision: checked with the runtime and the device by effgrasp.runtime.check_runtime
+    _check(cfg, "", "precision", lambda v: v is None or v == "int8" or _is_precision(runs_outside_lightning=True)(v),
+           f"{PRECISION_EXPECTED}, int8 or null")
 
 
 def check_detector_config(cfg: DictConfig) -> None:

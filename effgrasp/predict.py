@@ -44,7 +44,7 @@ import cv2
 import hydra
 import numpy as np
 import tifffile
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from effgrasp.camera import Intrinsics, load_camera_file, parse_intrinsics
 from effgrasp.checks import check_detector_config, check_predict_config, image_header_shape
@@ -271,18 +271,6 @@ def check_inputs_for(detector: GraspDetector, cfg: DictConfig, intrinsics: Intri
         raise InputError(f"intrinsics without depth: metric grasps need depth={form} (or drop intrinsics/camera)")
 
 
-def lightning_precision_view(cfg: DictConfig) -> DictConfig:
-    """``cfg`` as `check_predict_config` (Lightning's precision names only) should see it: with
-    ``precision=int8`` a copy whose precision is null, int8 being checked with the runtime and the device by
-    `effgrasp.runtime.check_runtime` when the detector is built."""
-    if str(cfg.get("precision")) != "int8":
-        return cfg
-    view = cfg.copy()
-    with open_dict(view):
-        view.precision = None
-    return view
-
-
 def build_detector(cfg: DictConfig) -> GraspDetector:
     """The `GraspDetector` of ``cfg.ckpt_path`` with the config's precision, rescale, crop and threshold."""
     rescale = cfg.get("rescale", "auto")
@@ -309,7 +297,7 @@ def predict(cfg: DictConfig) -> list[dict] | dict[str, Any]:
 
     One image: print and return the grasp list. Folders / globs: return the summary (`predict_many`).
     """
-    check_predict_config(lightning_precision_view(cfg))
+    check_predict_config(cfg)
     check_detector_config(cfg)
     if is_many(cfg.get("rgb")) or is_many(cfg.get("depth")):
         return predict_many(cfg)
