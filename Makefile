@@ -43,8 +43,8 @@ bench-tta: $(STAMP)
 	$(PY) benchmarks/time_to_accuracy.py --budget-min $(TTA_MIN)
 
 # Synthetic pretraining (effgrasp/pretrain.py) into outputs/pretrain/weights/ (copy a file to weights/ to ship it); resumes an
-# interrupted run. The shipped file: PRETRAIN_ARGS="--scenes 2000 --test-scenes 200 --budget-min 55 --model effgrasp_lite
-# --modalities d --train-override data.depth_norm=table" (weights/README.md).
+# interrupted run. The shipped file: PRETRAIN_ARGS="--scenes 2000 --test-scenes 200 --budget-min 55 --anneal-min 20
+# --model effgrasp_lite --modalities d" (weights/README.md).
 .PHONY: pretrain
 pretrain: $(STAMP)
 	$(PY) -m effgrasp.pretrain $(PRETRAIN_ARGS)

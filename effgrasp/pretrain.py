@@ -1,6 +1,6 @@
 """``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``weights/``.
 
-    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--model effgrasp]
+    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0] [--model effgrasp]
                                 [--modalities d rgbd] [--output-size 224] [--out weights] [--train-override K=V ...]
 
 1. Generates (or reuses, when ``manifest.json`` matches) domain-randomised scenes
@@ -11,7 +11,9 @@
    sensor depth** (``data.dataset.depth=stereo``, holes filled by the reader's inpainting as for real files),
    for at most ``--budget-min`` minutes of training each (Lightning ``max_time``) at the hardware's default
    precision; the checkpoint is chosen on val (held-out scenes of the training objects); test = the unseen
-   objects' scenes, evaluated once.
+   objects' scenes, evaluated once.  With ``--anneal-min M`` a second run (``<run>-anneal``) starts from that
+   checkpoint (``init_from``) and trains ``M`` minutes more at ``--anneal-lr`` (1e-4), selecting on val again:
+   the shipped file's recipe (the constant 1e-3 of the first run leaves val swinging between epochs).
 3. Writes ``<out>/<model>-<modality>.ckpt`` (the selected checkpoint's ``net.*`` weights as ``--weights-dtype``
    plus the run description: what `effgrasp.config.load_checkpoint`, ``effgrasp-eval`` / ``effgrasp-predict
    ckpt_path=`` and ``effgrasp-train init_from=`` read) and the model card ``<out>/README.md`` filled from each
@@ -74,6 +76,8 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
                     f"{_percent(metrics['val'].get('acc'))} | {_percent(metrics.get('test', {}).get('acc'))} | "
                     f"{_percent(metrics.get('test', {}).get('acc_topk'))} |")
     n = runs[0]["metrics"]["n"] if runs else {}
+    anneal = (f", then {args.anneal_min:g} min at learning rate {args.anneal_lr:g} from the selected checkpoint "
+              "(a second run, `<model>-<modality>-anneal`, whose own val choice is the file)" if args.anneal_min > 0 else "")
     return f"""# Pretrained weights
 
 EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic scenes only (`make pretrain`,
@@ -94,8 +98,8 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
 
 ## Budget and figures
 At most {args.budget_min:g} min of training per file on this machine's CPU at the default precision
-(`effgrasp/precision.py`), batch {args.batch_size}; checkpoint chosen on **val**, **test** evaluated once on the
-unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
+(`effgrasp/precision.py`), batch {args.batch_size}{anneal}; checkpoint chosen on **val**, **test** evaluated once
+on the unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
 
 {chr(10).join(rows)}
 
@@ -129,6 +133,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--scenes", type=int, default=2000, help="randomised training-family scenes (train + val)")
     parser.add_argument("--test-scenes", type=int, default=200, help="randomised scenes of the unseen test families")
     parser.add_argument("--budget-min", type=float, default=40.0, help="training minutes per modality")
+    parser.add_argument("--anneal-min", type=float, default=0.0,
+                        help="then this many minutes at --anneal-lr from the selected checkpoint (0: none; the "
+                             "shipped file: 20)")
+    parser.add_argument("--anneal-lr", type=float, default=1e-4, help="learning rate of the anneal run")
     parser.add_argument("--model", default="effgrasp", help="a conf/model choice (effgrasp, effgrasp_lite, ...)")
     parser.add_argument("--modalities", nargs="+", default=["d", "rgbd"], choices=["d", "rgb", "rgbd"])
     parser.add_argument("--res", type=int, default=300, help="render size of the scenes (pixels)")
@@ -151,11 +159,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 
 def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     """Generate, train each modality, write the weights and the card; returns one record per weights file."""
-    from hydra import compose, initialize_config_dir
-
-    from effgrasp.config import CONF_DIR, write_json
+    from effgrasp.config import write_json
     from effgrasp.synth.generate import ensure_scenes
-    from effgrasp.train import train
 
     data_dir, out = Path(args.data_dir), Path(args.out)
     generation_s = ensure_scenes(data_dir / "train", args.scenes, res=args.res, seed=args.seed, objects="train",
@@ -166,25 +171,55 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     for modality in args.modalities:
         run_dir = Path(args.runs_dir) / f"{args.model}-{modality}"
         overrides = train_overrides(args, modality, run_dir)
-        if (run_dir / "metrics.json").is_file():
-            log.info("%s finished earlier: reusing it", run_dir)
-        else:
-            if (run_dir / "checkpoints" / "last.ckpt").is_file():  # interrupted: resume (ckpt_path=last semantics)
-                log.info("resuming %s from its last checkpoint", run_dir)
-                overrides.append("ckpt_path=last")
-            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-                train(compose(config_name="train", overrides=overrides), overrides=overrides)
+        train_or_reuse(run_dir, overrides)
+        if args.anneal_min > 0:  # a second, low-learning-rate run from the first one's selected checkpoint
+            start = selected_checkpoint(run_dir)
+            run_dir = run_dir.with_name(f"{run_dir.name}-anneal")
+            overrides = anneal_overrides(args, modality, run_dir, start)
+            train_or_reuse(run_dir, overrides)
         runs.append(finished_run(args, modality, run_dir, out, command, overrides))
     write_card_block(out / "README.md", model_card(args, runs, generation_s, command))
     write_json(Path(args.runs_dir) / "pretrain.json", {"runs": runs, "generation_s": generation_s})
     return runs
 
 
+def train_or_reuse(run_dir: Path, overrides: list[str]) -> None:
+    """Run ``effgrasp-train`` with ``overrides`` into ``run_dir``, unless it finished earlier (its
+    ``metrics.json`` is there: reused); an interrupted run (a ``last.ckpt``, no metrics) is resumed."""
+    from hydra import compose, initialize_config_dir
+
+    from effgrasp.config import CONF_DIR
+    from effgrasp.train import train
+
+    if (run_dir / "metrics.json").is_file():
+        log.info("%s finished earlier: reusing it", run_dir)
+        return
+    if (run_dir / "checkpoints" / "last.ckpt").is_file():  # interrupted: resume (ckpt_path=last semantics)
+        log.info("resuming %s from its last checkpoint", run_dir)
+        overrides = [*overrides, "ckpt_path=last"]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        train(compose(config_name="train", overrides=overrides), overrides=overrides)
+
+
+def selected_checkpoint(run_dir: Path) -> Path:
+    """The checkpoint a finished run selected on val (its ``metrics.json``), else its ``last.ckpt``."""
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    return Path(metrics.get("checkpoint") or run_dir / "checkpoints" / "last.ckpt")
+
+
+def anneal_overrides(args: argparse.Namespace, modality: str, run_dir: Path, start: Path) -> list[str]:
+    """The overrides of the anneal run: the same data and model as the first run, ``--anneal-min`` minutes at
+    ``--anneal-lr`` from the first run's selected checkpoint ``start`` (``init_from``: weights only, a fresh
+    optimiser), seed + 1 (another order of the same scenes)."""
+    again = argparse.Namespace(**{**vars(args), "budget_min": args.anneal_min, "seed": args.seed + 1})
+    return [*train_overrides(again, modality, run_dir), f"init_from={start}", f"module.optimizer.lr={args.anneal_lr}"]
+
+
 def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Path, command: str,
                  overrides: list[str]) -> dict[str, Any]:
     """Write the weights file of a finished run (its ``metrics.json`` is there) and return its record."""
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    selected = Path(metrics.get("checkpoint") or run_dir / "checkpoints" / "last.ckpt")
+    selected = selected_checkpoint(run_dir)
     name = f"{args.model}-{modality}.ckpt"
     extra = {"command": command, "overrides": overrides, "metrics": metrics}
     written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)

@@ -48,3 +48,29 @@ def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
     _, info = load_checkpoint(written)
     assert info["data"]["depth_norm"] == "table"
     assert pretrain.CARD_BEGIN in (tmp_path / "w" / "README.md").read_text()
+
+
+def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path: Path) -> None:
+    import csv
+
+    argv = ["--scenes", "6", "--test-scenes", "2", "--res", "64", "--output-size", "64", "--budget-min", "1",
+            "--anneal-min", "1", "--anneal-lr", "0.0005",
+            "--model", "effgrasp_lite", "--modalities", "d", "--max-epochs", "1", "--batch-size", "2",
+            "--data-dir", str(tmp_path / "scenes"), "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "w"),
+            "--train-override", "trainer.enable_progress_bar=false", "--train-override", "~callbacks.progress_bar"]
+    runs = pretrain.pretrain(pretrain.parse(argv), "test")
+    first = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
+    anneal_dir = tmp_path / "runs" / "effgrasp_lite-d-anneal"
+    anneal = json.loads((anneal_dir / "metrics.json").read_text())
+    assert f"init_from={first['checkpoint']}" in anneal["overrides"]
+    assert "seed=1" in anneal["overrides"] and "module.optimizer.lr=0.0005" in anneal["overrides"]
+    rates = {float(row["lr-Adam"]) for row in csv.DictReader(open(anneal_dir / "csv" / "metrics.csv")) if row.get("lr-Adam")}
+    assert rates == {0.0005}
+    # the shipped file is the anneal run's own val choice
+    assert runs[0]["metrics"] == anneal and runs[0]["run_dir"] == str(anneal_dir)
+    import torch
+
+    written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
+    chosen = torch.load(anneal["checkpoint"], map_location="cpu", weights_only=True)["state_dict"]
+    for key, value in written["state_dict"].items():
+        assert torch.equal(value, chosen[key].to(value.dtype)), key
