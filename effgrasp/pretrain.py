@@ -1,7 +1,7 @@
-"""``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``weights/``.
+"""``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``outputs/pretrain/weights/``.
 
     python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0] [--model effgrasp]
-                                [--modalities d rgbd] [--output-size 224] [--out weights] [--train-override K=V ...]
+                                [--modalities d rgbd] [--output-size 224] [--out DIR] [--train-override K=V ...]
 
 1. Generates (or reuses, when ``manifest.json`` matches) domain-randomised scenes
    (`effgrasp.synth.generate_scenes` with ``randomize=True``: camera scale / FOV / tilt / principal point, table
@@ -35,16 +35,20 @@ import torch
 log = logging.getLogger("effgrasp.pretrain")
 
 
-def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path) -> list[str]:
-    """The ``effgrasp-train`` overrides of one pretraining run."""
+def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path, budget_min: float | None = None,
+                    seed: int | None = None) -> list[str]:
+    """The ``effgrasp-train`` overrides of one pretraining run: ``budget_min`` minutes (None: ``--budget-min``)
+    with ``seed`` (None: ``--seed``)."""
     from effgrasp.train import trainer_max_time
 
+    budget_min = args.budget_min if budget_min is None else budget_min
+    seed = args.seed if seed is None else seed
     return [
         "data=synthetic", f"data.root={Path(args.data_dir) / 'train'}", f"data.test_root={Path(args.data_dir) / 'test'}",
         "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
         f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
-        f"++trainer.max_time={trainer_max_time(args.budget_min)}",
-        f"seed={args.seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}", *args.train_override,
+        f"++trainer.max_time={trainer_max_time(budget_min)}",
+        f"seed={seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}", *args.train_override,
     ]
 
 
@@ -211,8 +215,8 @@ def anneal_overrides(args: argparse.Namespace, modality: str, run_dir: Path, sta
     """The overrides of the anneal run: the same data and model as the first run, ``--anneal-min`` minutes at
     ``--anneal-lr`` from the first run's selected checkpoint ``start`` (``init_from``: weights only, a fresh
     optimiser), seed + 1 (another order of the same scenes)."""
-    again = argparse.Namespace(**{**vars(args), "budget_min": args.anneal_min, "seed": args.seed + 1})
-    return [*train_overrides(again, modality, run_dir), f"init_from={start}", f"module.optimizer.lr={args.anneal_lr}"]
+    return [*train_overrides(args, modality, run_dir, budget_min=args.anneal_min, seed=args.seed + 1),
+            f"init_from={start}", f"module.optimizer.lr={args.anneal_lr}"]
 
 
 def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Path, command: str,

@@ -28,12 +28,17 @@ def test_default_output_is_not_the_shipped_weights_folder() -> None:
     assert not Path(args.out).resolve() == (Path(__file__).resolve().parents[1] / "weights")
 
 
-def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
-    argv = ["--scenes", "6", "--test-scenes", "2", "--res", "64", "--output-size", "64", "--budget-min", "1",
+def tiny_argv(tmp_path: Path, *extra: str) -> list[str]:
+    """A pretraining of 6 + 2 scenes at 64², one epoch, everything under ``tmp_path``; ``extra`` arguments after."""
+    return ["--scenes", "6", "--test-scenes", "2", "--res", "64", "--output-size", "64", "--budget-min", "1",
             "--model", "effgrasp_lite", "--modalities", "d", "--max-epochs", "1", "--batch-size", "2",
             "--data-dir", str(tmp_path / "scenes"), "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "w"),
-            "--train-override", "data.depth_norm=table", "--train-override", "trainer.enable_progress_bar=false",
-            "--train-override", "~callbacks.progress_bar"]
+            "--train-override", "trainer.enable_progress_bar=false", "--train-override", "~callbacks.progress_bar",
+            *extra]
+
+
+def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
+    argv = tiny_argv(tmp_path, "--train-override", "data.depth_norm=table")
     first = pretrain.pretrain(pretrain.parse(argv), "test")
     written = tmp_path / "w" / "effgrasp_lite-d.ckpt"
     assert written.is_file() and len(first) == 1
@@ -53,18 +58,15 @@ def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
 def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path: Path) -> None:
     import csv
 
-    argv = ["--scenes", "6", "--test-scenes", "2", "--res", "64", "--output-size", "64", "--budget-min", "1",
-            "--anneal-min", "1", "--anneal-lr", "0.0005",
-            "--model", "effgrasp_lite", "--modalities", "d", "--max-epochs", "1", "--batch-size", "2",
-            "--data-dir", str(tmp_path / "scenes"), "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "w"),
-            "--train-override", "trainer.enable_progress_bar=false", "--train-override", "~callbacks.progress_bar"]
+    argv = tiny_argv(tmp_path, "--anneal-min", "1", "--anneal-lr", "0.0005")
     runs = pretrain.pretrain(pretrain.parse(argv), "test")
     first = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
     anneal_dir = tmp_path / "runs" / "effgrasp_lite-d-anneal"
     anneal = json.loads((anneal_dir / "metrics.json").read_text())
     assert f"init_from={first['checkpoint']}" in anneal["overrides"]
     assert "seed=1" in anneal["overrides"] and "module.optimizer.lr=0.0005" in anneal["overrides"]
-    rates = {float(row["lr-Adam"]) for row in csv.DictReader(open(anneal_dir / "csv" / "metrics.csv")) if row.get("lr-Adam")}
+    log_rows = csv.DictReader((anneal_dir / "csv" / "metrics.csv").read_text().splitlines())
+    rates = {float(row["lr-Adam"]) for row in log_rows if row.get("lr-Adam")}
     assert rates == {0.0005}
     # the shipped file is the anneal run's own val choice
     assert runs[0]["metrics"] == anneal and runs[0]["run_dir"] == str(anneal_dir)
