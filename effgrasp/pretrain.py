@@ -1,6 +1,6 @@
 """``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``outputs/pretrain/weights/``.
 
-    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0] [--model effgrasp]
+    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0] [--model effgrasp_half]
                                 [--modalities d rgbd] [--output-size 224] [--out DIR] [--train-override K=V ...]
 
 1. Generates (or reuses, when ``manifest.json`` matches) domain-randomised scenes
@@ -141,7 +141,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                         help="then this many minutes at --anneal-lr from the selected checkpoint (0: none; the "
                              "shipped file: 20)")
     parser.add_argument("--anneal-lr", type=float, default=1e-4, help="learning rate of the anneal run")
-    parser.add_argument("--model", default="effgrasp", help="a conf/model choice (effgrasp, effgrasp_lite, ...)")
+    parser.add_argument("--model", default="effgrasp_half",
+                        help="a conf/model choice (effgrasp_half: width 0.5, the best of the widths measured at 30 "
+                             "CPU-minutes, weights/README.md; effgrasp_lite, effgrasp, ...)")
     parser.add_argument("--modalities", nargs="+", default=["d", "rgbd"], choices=["d", "rgb", "rgbd"])
     parser.add_argument("--res", type=int, default=300, help="render size of the scenes (pixels)")
     parser.add_argument("--output-size", type=int, default=224, help="network input side (pixels)")
