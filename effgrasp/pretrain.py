@@ -1,7 +1,8 @@
 """``make pretrain``: sensor-realistic synthetic pretraining of EffGraspNet, written to ``outputs/pretrain/weights/``.
 
-    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0] [--model effgrasp_half]
-                                [--modalities d rgbd] [--output-size 224] [--out DIR] [--train-override K=V ...]
+    python -m effgrasp.pretrain [--scenes 2000] [--test-scenes 200] [--budget-min 40] [--anneal-min 0]
+                                [--model effgrasp_half] [--modalities d rgbd] [--output-size 224] [--out DIR]
+                                [--train-override K=V ...]
 
 1. Generates (or reuses, when ``manifest.json`` matches) domain-randomised scenes
    (`effgrasp.synth.generate_scenes` with ``randomize=True``: camera scale / FOV / tilt / principal point, table

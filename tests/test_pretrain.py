@@ -3,8 +3,11 @@ run is reused and an interrupted one resumed, and nothing is written under ``wei
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
+
+import torch
 
 from effgrasp import pretrain
 
@@ -56,8 +59,6 @@ def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
 
 
 def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path: Path) -> None:
-    import csv
-
     argv = tiny_argv(tmp_path, "--anneal-min", "1", "--anneal-lr", "0.0005")
     runs = pretrain.pretrain(pretrain.parse(argv), "test")
     first = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
@@ -70,8 +71,6 @@ def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path
     assert rates == {0.0005}
     # the shipped file is the anneal run's own val choice
     assert runs[0]["metrics"] == anneal and runs[0]["run_dir"] == str(anneal_dir)
-    import torch
-
     written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
     chosen = torch.load(anneal["checkpoint"], map_location="cpu", weights_only=True)["state_dict"]
     for key, value in written["state_dict"].items():
