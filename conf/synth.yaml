@@ -17,7 +17,7 @@ seed: 0
 # random_urdfs family: test = object ids with id % 5 == 0, train = the others (never shared).
 objects: train
 objects_per_scene: 1
-# urdf (random_urdfs objects) | bar (thin boxes lying flat) | box
+# urdf (random_urdfs objects) | bar (thin boxes lying flat) | box | mixed (random_urdfs with flat rods, cylinders, slabs)
 shape: urdf
 # tiny (TinyRenderer, CPU) | egl (pybullet's EGL plugin; falls back to tiny with a warning)
 renderer: tiny

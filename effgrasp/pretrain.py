@@ -96,7 +96,7 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
 - Randomised per scene (`effgrasp/synth/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
   300², FOV 40-70°, camera tilt 0-50° at any azimuth, principal point ±6 px; a finite table over a floor with a
   wall and clutter beyond it in 70 % of the scenes (else the endless plane); 1-2 objects of 3-15 cm plus flat
-  plates, table colour / texture, lighting, white balance, gamma, noise.
+  plates{' (half of the objects flat rods, cylinders and slabs: `--shape mixed`)' if args.shape == 'mixed' else ''}, table colour / texture, lighting, white balance, gamma, noise.
 - Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: a stereo or structured-light model,
   or none, as z or Euclidean range; holes inpainted by the reader as real files are), normalised with
   `data.depth_norm={args.depth_norm}`; labels come from the perfect depth.
@@ -147,6 +147,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                              "CPU-minutes, weights/README.md; effgrasp_lite, effgrasp, ...)")
     parser.add_argument("--modalities", nargs="+", default=["d", "rgbd"], choices=["d", "rgb", "rgbd"])
     parser.add_argument("--res", type=int, default=300, help="render size of the scenes (pixels)")
+    parser.add_argument("--shape", default="urdf", choices=["urdf", "mixed"],
+                        help="objects: random_urdfs only, or mixed with flat rods, cylinders and slabs")
     parser.add_argument("--output-size", type=int, default=224, help="network input side (pixels)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
@@ -170,10 +172,12 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     from effgrasp.synth.generate import ensure_scenes
 
     data_dir, out = Path(args.data_dir), Path(args.out)
+    # the shape is recorded in the manifest only when it is not the default, so older sets stay reusable
+    shape = {} if args.shape == "urdf" else {"shape": args.shape}
     generation_s = ensure_scenes(data_dir / "train", args.scenes, res=args.res, seed=args.seed, objects="train",
-                                 randomize=True, progress=False)
+                                 randomize=True, progress=False, **shape)
     generation_s += ensure_scenes(data_dir / "test", args.test_scenes, res=args.res, seed=args.seed + 1,
-                                  objects="test", randomize=True, progress=False)
+                                  objects="test", randomize=True, progress=False, **shape)
     runs = []
     for modality in args.modalities:
         run_dir = Path(args.runs_dir) / f"{args.model}-{modality}"

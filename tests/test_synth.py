@@ -257,3 +257,42 @@ def test_ensure_scenes_reuses_only_the_same_set_and_removes_surplus(tmp_path: Pa
     scene = json.loads(next(out.glob("*/scene.json")).read_text())
     assert scene["camera"]["width"] == 72 and len(list(out.glob("*/scene.json"))) == 2
     assert json.loads((out / "manifest.json").read_text())["res"] == 72
+
+
+def test_mixed_shape_lays_flat_cylinders_rods_and_slabs_grasped_across(tmp_path: Path) -> None:
+    from effgrasp.synth.objects import MIXED_SHARES, sample_object_records
+
+    # the kinds are drawn by MIXED_SHARES, the rest random_urdfs
+    rng = np.random.default_rng(0)
+    kinds = []
+    for _ in range(400):
+        (record,) = sample_object_records(rng, object_family("train"), 1, "mixed")
+        kinds.append("rod" if record["kind"] == "box" and record["half_extents"][1] < 0.0101 else record["kind"])
+    share_primitive = 1.0 - kinds.count("urdf") / len(kinds)
+    assert abs(share_primitive - sum(MIXED_SHARES.values())) < 0.08
+    assert kinds.count("cylinder") > 30
+
+    directories = generate_scenes(tmp_path, 24, seed=5, shape="mixed", progress=False)
+    cylinders = 0
+    for directory in directories:
+        assert directory.name.startswith("trainmixed")
+        scene = json.loads((directory / "scene.json").read_text())
+        (record,) = scene["objects"]
+        if record["kind"] != "cylinder":
+            continue
+        cylinders += 1
+        # settled lying flat: the axis (local z) stays in the table plane
+        axis = np.asarray(pybullet.getMatrixFromQuaternion(record["orientation"])).reshape(3, 3)[:, 2]
+        assert abs(axis[2]) < 0.1
+        polygons = _reader_grasps(directory)
+        assert len(polygons) >= 5
+        opening = polygons[:, 1] - polygons[:, 0]
+        grasp_angle = np.arctan2(-opening[:, 1], opening[:, 0])
+        difference = np.abs((grasp_angle - math.atan2(axis[1], axis[0]) + np.pi / 2) % np.pi - np.pi / 2)
+        assert np.median(np.degrees(difference)) > 70.0, "grasps do not run across the cylinder"
+        # the openings (750 px/m at res 300) hold the diameter, plus at most a few clearances
+        openings_m = np.linalg.norm(opening, axis=1) / 750.0
+        diameter = 2.0 * record["radius"]
+        assert np.all(openings_m > diameter), (openings_m.min(), diameter)
+        assert np.median(openings_m) < diameter + 0.03
+    assert cylinders >= 2

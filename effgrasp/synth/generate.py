@@ -138,7 +138,8 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
         res: image size in pixels (square); the camera sees ``view_width`` metres of the plane from
             ``camera_height`` metres (0.4 m from 0.6 m: 750 px/m at res = 300).
         objects: ``train`` or ``test`` family of ``random_urdfs`` (ignored for primitive ``shape``s).
-        shape: ``urdf`` (random_urdfs), ``bar`` (thin boxes lying flat) or ``box``.
+        shape: ``urdf`` (random_urdfs), ``bar`` (thin boxes lying flat), ``box`` or ``mixed`` (random_urdfs and
+            flat rods, cylinders and slabs: :func:`effgrasp.synth.objects.sample_object_records`).
         renderer: ``tiny`` (TinyRenderer) or ``egl`` (falls back to tiny with a warning).
         randomize: draw camera, table, objects, clutter, lighting, colours and the depth sensor of every
             attempt from ``randomization`` (:mod:`effgrasp.synth.randomize`; default ranges when None) instead of
@@ -156,7 +157,7 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
     fov = 2.0 * math.degrees(math.atan(view_width / 2.0 / camera_height))
     camera = Camera(width=res, height=res, fov_deg=fov, eye=(0.0, 0.0, camera_height))
     gripper = gripper or Gripper()
-    prefix = objects if shape == "urdf" else shape
+    prefix = {"urdf": objects, "mixed": f"{objects}mixed"}.get(shape, shape)
     client, used = connect(renderer)
     directories = []
     textures_dir = tempfile.TemporaryDirectory() if randomize else None
@@ -212,6 +213,8 @@ def _record_extent(record: dict[str, Any]) -> float:
     """Largest side (metres) of an object record."""
     if record["kind"] == "box":
         return 2.0 * max(record["half_extents"])
+    if record["kind"] == "cylinder":
+        return max(record["length"], 2.0 * record["radius"])
     return record["scale"] * native_extent(record["object_id"])
 
 

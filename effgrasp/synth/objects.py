@@ -16,7 +16,9 @@ import pybullet_data
 
 OBJECT_COUNT = 1000
 FAMILIES = ("train", "test")
-SHAPES = ("urdf", "bar", "box")
+SHAPES = ("urdf", "bar", "box", "mixed")
+# shape="mixed": the share of each kind of object (the rest are random_urdfs), see sample_object_records
+MIXED_SHARES = {"rod": 0.2, "cylinder": 0.15, "slab": 0.15}
 
 
 # ----------------------------------------------------------------------------------------------- objects
@@ -63,7 +65,11 @@ def sample_object_records(rng: np.random.Generator, family: Sequence[int], objec
 
     ``urdf`` objects are scaled so that their largest extent is uniform in ``extent_range`` (metres); ``bar``
     is a thin box (8-12 cm × 1.2-2 cm × 1.5-2.5 cm) lying flat with a random yaw; ``box`` a box of 2-6 cm
-    sides.  Positions are uniform in a square of half side ``spread`` (+ 2 cm per extra object).
+    sides.  ``mixed`` draws each object's kind by ``MIXED_SHARES``, else a ``urdf`` one: the flat, thin
+    things of real tables that random_urdfs lacks (pens, tools, phones), each lying flat with a random yaw and
+    its length uniform in ``extent_range``: a ``rod`` (box 0.7-2 cm wide, 0.6-1.8 cm tall), a ``cylinder``
+    (0.7-2.4 cm across) and a ``slab`` (box 30-70 % as wide as long, at least 2 cm, 0.8-2.5 cm tall).
+    Positions are uniform in a square of half side ``spread`` (+ 2 cm per extra object).
     """
     half_side = spread + 0.02 * (objects_per_scene - 1)
     records = []
@@ -71,18 +77,29 @@ def sample_object_records(rng: np.random.Generator, family: Sequence[int], objec
         x, y = (float(v) for v in rng.uniform(-half_side, half_side, size=2))
         rgba = [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]
         drop = 0.02 + 0.06 * index
-        if shape == "urdf":
+        kind = shape
+        if shape == "mixed":
+            draw, kind = rng.random(), "urdf"
+            for name, share in MIXED_SHARES.items():
+                if draw < share:
+                    kind = name
+                    break
+                draw -= share
+        if kind in ("rod", "cylinder", "slab"):
+            records.append(_flat_primitive(rng, kind, extent_range, [x, y], drop, rgba))
+            continue
+        if kind == "urdf":
             object_id = int(rng.choice(family))
             extent = float(rng.uniform(*extent_range))
             records.append(dict(kind="urdf", object_id=object_id, urdf=urdf_path(object_id),
                                 scale=extent / native_extent(object_id), position=[x, y, drop + extent / 2],
                                 orientation=random_quaternion(rng), rgba=rgba))
             continue
-        if shape == "bar":
+        if kind == "bar":
             half = [rng.uniform(0.04, 0.06), rng.uniform(0.006, 0.01), rng.uniform(0.0075, 0.0125)]
             yaw = float(rng.uniform(-math.pi, math.pi))
             orientation = list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw]))
-        elif shape == "box":
+        elif kind == "box":
             half = [rng.uniform(0.01, 0.03) for _ in range(3)]
             orientation = random_quaternion(rng)
         else:
@@ -91,6 +108,28 @@ def sample_object_records(rng: np.random.Generator, family: Sequence[int], objec
         records.append(dict(kind="box", object_id=-1, half_extents=half, mass=0.1,
                             position=[x, y, drop + max(half)], orientation=orientation, rgba=rgba))
     return records
+
+
+def _flat_primitive(rng: np.random.Generator, kind: str, extent_range: tuple[float, float], xy: list[float],
+                    drop: float, rgba: list[float]) -> dict[str, Any]:
+    """One ``rod`` / ``cylinder`` / ``slab`` record of :func:`sample_object_records` (``shape="mixed"``)."""
+    length = float(rng.uniform(*extent_range))
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    if kind == "cylinder":
+        radius = float(min(rng.uniform(0.0035, 0.012), length / 3.0))
+        # the cylinder's axis (its local z) laid along the yaw direction in the table plane
+        orientation = list(pybullet.getQuaternionFromEuler([0.0, math.pi / 2.0, yaw]))
+        return dict(kind="cylinder", object_id=-1, radius=radius, length=length, mass=0.1,
+                    position=[xy[0], xy[1], drop + radius], orientation=orientation, rgba=rgba)
+    if kind == "rod":
+        width = float(min(rng.uniform(0.007, 0.02), length / 3.0))
+        height = float(rng.uniform(0.006, min(0.018, 1.2 * width)))
+    else:
+        width = float(max(rng.uniform(0.3, 0.7) * length, min(0.02, length)))
+        height = float(rng.uniform(0.008, 0.025))
+    orientation = list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw]))
+    return dict(kind="box", object_id=-1, half_extents=[length / 2.0, width / 2.0, height / 2.0], mass=0.1,
+                position=[xy[0], xy[1], drop + height / 2.0], orientation=orientation, rgba=rgba)
 
 
 def settle(client: int, bodies: Sequence[int], max_steps: int = 720, min_steps: int = 24,

@@ -339,7 +339,8 @@ def add_object(client: int, record: dict[str, Any]) -> int:
     """Create one object from its record and return its body id (-1 when pybullet cannot load it).
 
     Records: ``{"kind": "urdf", "urdf": path relative to pybullet_data, "scale": globalScaling, ...}`` or
-    ``{"kind": "box", "half_extents": [hx, hy, hz] metres, "mass": kg, ...}``; both with ``position``
+    ``{"kind": "box", "half_extents": [hx, hy, hz] metres, "mass": kg, ...}`` or ``{"kind": "cylinder",
+    "radius": m, "length": m, "mass": kg, ...}`` (axis along its local z); all with ``position``
     (x, y, z) and ``orientation`` (quaternion x, y, z, w) and optionally ``rgba``.
     """
     position = record["position"]
@@ -359,6 +360,18 @@ def add_object(client: int, record: dict[str, Any]) -> int:
         body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
                                         physicsClientId=client)
         pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
+    elif record["kind"] == "cylinder":
+        radius, length = float(record["radius"]), float(record["length"])
+        collision = pybullet.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=length,
+                                                  physicsClientId=client)
+        visual = pybullet.createVisualShape(pybullet.GEOM_CYLINDER, radius=radius, length=length,
+                                            rgbaColor=record.get("rgba", [0.8, 0.3, 0.2, 1.0]),
+                                            physicsClientId=client)
+        body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
+                                        physicsClientId=client)
+        # some rolling resistance, as a real pen's (without it a cylinder rolls 20-50 cm out of view)
+        pybullet.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.002, spinningFriction=0.002,
+                                physicsClientId=client)
     else:
         raise ValueError(f"unknown object kind {record['kind']!r}")
     if "rgba" in record and record["kind"] == "urdf":
