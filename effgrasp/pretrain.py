@@ -83,6 +83,7 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
     n = runs[0]["metrics"]["n"] if runs else {}
     anneal = (f", then {args.anneal_min:g} min at learning rate {args.anneal_lr:g} from the selected checkpoint "
               "(a second run, `<model>-<modality>-anneal`, whose own val choice is the file)" if args.anneal_min > 0 else "")
+    mixed = " (half of the objects flat rods, cylinders and slabs: `--shape mixed`)" if args.shape == "mixed" else ""
     return f"""# Pretrained weights
 
 EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic scenes only (`make pretrain`,
@@ -96,7 +97,7 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
 - Randomised per scene (`effgrasp/synth/randomize.py`, values in each `scene.json`): image scale 200-1700 px/m at
   300², FOV 40-70°, camera tilt 0-50° at any azimuth, principal point ±6 px; a finite table over a floor with a
   wall and clutter beyond it in 70 % of the scenes (else the endless plane); 1-2 objects of 3-15 cm plus flat
-  plates{' (half of the objects flat rods, cylinders and slabs: `--shape mixed`)' if args.shape == 'mixed' else ''}, table colour / texture, lighting, white balance, gamma, noise.
+  plates{mixed}, table colour / texture, lighting, white balance, gamma, noise.
 - Depth input: the simulated **sensor** depth (`data.dataset.depth=stereo`: a stereo or structured-light model,
   or none, as z or Euclidean range; holes inpainted by the reader as real files are), normalised with
   `data.depth_norm={args.depth_norm}`; labels come from the perfect depth.

@@ -47,6 +47,8 @@ def test_tiny_pretraining_writes_then_reuses_its_run(tmp_path: Path) -> None:
     assert written.is_file() and len(first) == 1
     metrics = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
     assert metrics["n"]["test"] == 2
+    # the default shape is not recorded: sets generated before --shape existed are still reused
+    assert "shape" not in json.loads((tmp_path / "scenes" / "train" / "manifest.json").read_text())
     stamp = (tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").stat().st_mtime_ns
     again = pretrain.pretrain(pretrain.parse(argv), "test")  # finished: reused, not retrained
     assert (tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").stat().st_mtime_ns == stamp
@@ -75,3 +77,12 @@ def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path
     chosen = torch.load(anneal["checkpoint"], map_location="cpu", weights_only=True)["state_dict"]
     for key, value in written["state_dict"].items():
         assert torch.equal(value, chosen[key].to(value.dtype)), key
+
+
+def test_mixed_shape_scenes_are_recorded_and_the_default_set_unchanged(tmp_path: Path) -> None:
+    pretrain.pretrain(pretrain.parse(tiny_argv(tmp_path, "--shape", "mixed")), "test")
+    for part, family in (("train", "train"), ("test", "test")):
+        manifest = json.loads((tmp_path / "scenes" / part / "manifest.json").read_text())
+        assert manifest["shape"] == "mixed" and manifest["objects"] == family
+        assert all(p.name.startswith(f"{family}mixed") for p in (tmp_path / "scenes" / part).iterdir() if p.is_dir())
+    assert "--shape mixed" in (tmp_path / "w" / "README.md").read_text()

@@ -351,27 +351,25 @@ def add_object(client: int, record: dict[str, Any]) -> int:
                                      physicsClientId=client)
         except pybullet.error:
             return -1
-    elif record["kind"] == "box":
-        half = [float(v) for v in record["half_extents"]]
-        collision = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=client)
-        visual = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half,
-                                            rgbaColor=record.get("rgba", [0.8, 0.3, 0.2, 1.0]),
-                                            physicsClientId=client)
+    elif record["kind"] in ("box", "cylinder"):
+        rgba = record.get("rgba", [0.8, 0.3, 0.2, 1.0])
+        if record["kind"] == "box":
+            half = [float(v) for v in record["half_extents"]]
+            collision = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=client)
+            visual = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=rgba,
+                                                physicsClientId=client)
+            rolling = {}
+        else:
+            radius, length = float(record["radius"]), float(record["length"])
+            collision = pybullet.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=length,
+                                                      physicsClientId=client)
+            visual = pybullet.createVisualShape(pybullet.GEOM_CYLINDER, radius=radius, length=length,
+                                                rgbaColor=rgba, physicsClientId=client)
+            # some rolling resistance, as a real pen's (without it a cylinder rolls 20-50 cm out of view)
+            rolling = {"rollingFriction": 0.002, "spinningFriction": 0.002}
         body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
                                         physicsClientId=client)
-        pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
-    elif record["kind"] == "cylinder":
-        radius, length = float(record["radius"]), float(record["length"])
-        collision = pybullet.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=length,
-                                                  physicsClientId=client)
-        visual = pybullet.createVisualShape(pybullet.GEOM_CYLINDER, radius=radius, length=length,
-                                            rgbaColor=record.get("rgba", [0.8, 0.3, 0.2, 1.0]),
-                                            physicsClientId=client)
-        body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
-                                        physicsClientId=client)
-        # some rolling resistance, as a real pen's (without it a cylinder rolls 20-50 cm out of view)
-        pybullet.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.002, spinningFriction=0.002,
-                                physicsClientId=client)
+        pybullet.changeDynamics(body, -1, lateralFriction=1.0, **rolling, physicsClientId=client)
     else:
         raise ValueError(f"unknown object kind {record['kind']!r}")
     if "rgba" in record and record["kind"] == "urdf":
