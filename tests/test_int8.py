@@ -92,7 +92,9 @@ def test_int8_keeps_top1_and_q_maps(trained, scenes, runtime_name):
     fp32_top1, fp32_q = top1_and_q(eager, items, info)
     int8_top1, int8_q = top1_and_q(detector.session, items, info)
     assert fp32_top1 >= 0.3, f"the tiny net did not learn (top-1 {fp32_top1:.2f}): the comparison would be empty"
-    assert abs(int8_top1 - fp32_top1) <= 0.02 + 1e-9, (fp32_top1, int8_top1)
+    # int8 may move a few decisions either way; it must not lose more than one held-out image in 50 (on a host
+    # without bf16 units onnxruntime's int8 gained two: 0.84 -> 0.88), and its q maps must follow fp32's
+    assert int8_top1 >= fp32_top1 - 0.02 - 1e-9, (fp32_top1, int8_top1)
     assert np.corrcoef(fp32_q, int8_q)[0, 1] >= 0.98
 
 
