@@ -79,7 +79,7 @@ def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path
         assert torch.equal(value, chosen[key].to(value.dtype)), key
 
 
-def test_mixed_shape_scenes_are_recorded_and_the_default_set_unchanged(tmp_path: Path) -> None:
+def test_mixed_shape_scenes_are_recorded_in_their_manifests(tmp_path: Path) -> None:
     pretrain.pretrain(pretrain.parse(tiny_argv(tmp_path, "--shape", "mixed")), "test")
     for part, family in (("train", "train"), ("test", "test")):
         manifest = json.loads((tmp_path / "scenes" / part / "manifest.json").read_text())

@@ -262,15 +262,12 @@ def test_ensure_scenes_reuses_only_the_same_set_and_removes_surplus(tmp_path: Pa
 def test_mixed_shape_lays_flat_cylinders_rods_and_slabs_grasped_across(tmp_path: Path) -> None:
     from effgrasp.synth.objects import MIXED_SHARES, sample_object_records
 
-    # the kinds are drawn by MIXED_SHARES, the rest random_urdfs
+    # the kinds are drawn by MIXED_SHARES (rods and slabs are boxes), the rest random_urdfs
     rng = np.random.default_rng(0)
-    kinds = []
-    for _ in range(400):
-        (record,) = sample_object_records(rng, object_family("train"), 1, "mixed")
-        kinds.append("rod" if record["kind"] == "box" and record["half_extents"][1] < 0.0101 else record["kind"])
-    share_primitive = 1.0 - kinds.count("urdf") / len(kinds)
-    assert abs(share_primitive - sum(MIXED_SHARES.values())) < 0.08
-    assert kinds.count("cylinder") > 30
+    kinds = [sample_object_records(rng, object_family("train"), 1, "mixed")[0]["kind"] for _ in range(400)]
+    assert abs(kinds.count("box") / 400 - MIXED_SHARES["rod"] - MIXED_SHARES["slab"]) < 0.07
+    assert abs(kinds.count("cylinder") / 400 - MIXED_SHARES["cylinder"]) < 0.06
+    assert kinds.count("urdf") + kinds.count("box") + kinds.count("cylinder") == 400
 
     directories = generate_scenes(tmp_path, 24, seed=5, shape="mixed", progress=False)
     cylinders = 0
