@@ -85,7 +85,7 @@ def sample_object_records(rng: np.random.Generator, family: Sequence[int], objec
                     kind = name
                     break
                 draw -= share
-        if kind in ("rod", "cylinder", "slab"):
+        if kind in MIXED_SHARES:
             records.append(_flat_primitive(rng, kind, extent_range, [x, y], drop, rgba))
             continue
         if kind == "urdf":
