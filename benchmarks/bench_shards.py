@@ -12,7 +12,8 @@ figures by the cores given to it); each rate is the median over ``--passes`` pas
   PNG / TIFF files, inpaints, resizes to the canvas, augments and encodes (every epoch without a cache);
 - file reader, cached: the same with ``cache="memory"`` after a first epoch (the canvas kept in memory: what
   does not scale to 54,000 images, 0.6 MB a sample per loader process);
-- shards, first epoch / later epochs: ``data.shards`` (`effgrasp.data.shards.ShardDataset` through litdata's
+- shards, first epoch / later epochs (the first pass of ``--passes`` new loaders / more passes of the last):
+  ``data.shards`` (`effgrasp.data.shards.ShardDataset` through litdata's
   ``StreamingDataLoader``): read the stored canvas, augment, encode.  The chunk files were just written, so
   the first epoch reads them from the page cache as later ones do (a fresh node reading from a network file
   system or object store adds its transfer; litdata downloads chunks ahead of the reader).
@@ -133,15 +134,20 @@ def shard_loader(out: Path, n: int):
 
 
 def shard_rates(out: Path, n: int, passes: int) -> dict[str, float]:
-    loader = shard_loader(out, n)
+    """First epoch: the first pass of ``passes`` new loaders (each builds its dataset and opens the chunks: one
+    pass of a few dozen items alone is too short to time on a shared host); later epochs: ``passes`` more passes
+    of the last one."""
+    loaders = []
 
-    def epoch(_k: int) -> None:
-        seen = sum(len(batch["index"]) for batch in loader)
+    def epoch(_k: int, fresh: bool) -> None:
+        if fresh:
+            loaders.append(shard_loader(out, n))
+        seen = sum(len(batch["index"]) for batch in loaders[-1])
         assert seen == n, (seen, n)
 
-    first_rate, _, _ = rate(epoch, n, 1)
-    later_rate, later_iqr, _ = rate(epoch, n, passes)
-    return {"first": first_rate, "later": later_rate, "later_iqr": later_iqr}
+    first_rate, first_iqr, _ = rate(lambda k: epoch(k, True), n, passes)
+    later_rate, later_iqr, _ = rate(lambda k: epoch(k, False), n, passes)
+    return {"first": first_rate, "first_iqr": first_iqr, "later": later_rate, "later_iqr": later_iqr}
 
 
 def stages(out: Path, n: int, passes: int) -> dict[str, float]:
@@ -196,7 +202,8 @@ def source_figures(label: str, root: Path, work: Path, passes: int, depth: str =
                                                         "memory after a first epoch, batches of 8",
                                                         spread=files["cached_iqr"]),
         f"loader {label}: shards, first epoch": _figure(streamed["first"], "samples/s", "vs the cold file reader",
-                                                        files["cold"], goal, streamed["first"] >= GOAL_RATE),
+                                                        files["cold"], goal, streamed["first"] >= GOAL_RATE,
+                                                        streamed["first_iqr"]),
         f"loader {label}: shards, later epochs": _figure(streamed["later"], "samples/s", "vs the cached file "
                                                          "reader", files["cached"], goal,
                                                          streamed["later"] >= GOAL_RATE, streamed["later_iqr"]),

@@ -174,11 +174,11 @@ def profile_top_ops(name: str) -> str | None:
 def wait_for_quiet(max_wait: float, poll: float = 5.0) -> float:
     """Wait until the 1-minute load average is below `QUIET_LOAD` (at most ``max_wait`` s); return it."""
     deadline = time.monotonic() + max_wait
-    load = os.getloadavg()[0]
+    load = round(os.getloadavg()[0], 2)  # rounded before the test: the figure written is the one compared
     while load >= QUIET_LOAD and time.monotonic() < deadline:
         time.sleep(poll)
-        load = os.getloadavg()[0]
-    return round(load, 2)
+        load = round(os.getloadavg()[0], 2)
+    return load
 
 
 
@@ -193,6 +193,23 @@ def cpu_flags() -> str:
     except OSError:
         pass
     return ""
+
+
+def cpu_generation() -> str:
+    """``family F model M stepping S`` from /proc/cpuinfo: the model name alone ("AMD EPYC") hides which
+    generation a cloud host is, and two of them differ by ~1.5× in these benchmarks."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("cpu family", "model", "stepping") and key not in fields:
+                fields[key] = value.strip()
+            if not line.strip() and fields:
+                break
+    except OSError:
+        return ""
+    return " ".join(f"{k.replace('cpu ', '')} {v}" for k, v in fields.items())
 
 
 def ram_gib() -> float | None:
@@ -294,7 +311,9 @@ def markdown(results: dict) -> str:
     invalid = [name for name, fig in results["figures"].items() if fig.get("valid") is False]
     lines = ["# Benchmark results", "",
              f"Written by `make bench` (`benchmarks/run_all.py`) on {head['date']}, commit `{head['commit'][:12]}`.", "",
-             f"- machine: {head['cpu']}, {head['cores']} cores, {head['ram_gib']} GiB RAM"
+             f"- machine: {head['cpu']}"
+             + (f" ({head['cpu_generation']})" if head.get("cpu_generation") else "")
+             + f", {head['cores']} cores, {head['ram_gib']} GiB RAM"
              + (f", CPU flags: {head['cpu_flags']}" if head.get("cpu_flags") else ""),
              f"- load average (1 / 5 / 15 min) before: {head['load_before']}, after: {head['load_after']}; each "
              f"suite started once the 1-minute load was below {QUIET_LOAD} (column `load`); "
@@ -363,7 +382,7 @@ def main() -> None:
     header = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "commit": git_commit(),
               "cpu": cpu_model(), "cores": os.cpu_count(), "ram_gib": ram_gib(), "versions": versions(),
               "load_before": [round(v, 2) for v in os.getloadavg()], "suite_seconds": {},
-              "cpu_flags": cpu_flags()}
+              "cpu_flags": cpu_flags(), "cpu_generation": cpu_generation()}
     figures: dict[str, dict] = {}
     errors: dict[str, str] = {}
     for name in [n.strip() for n in args.only.split(",") if n.strip()]:

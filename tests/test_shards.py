@@ -13,6 +13,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,25 @@ def test_stored_depth_keeps_float16_precision_around_its_median() -> None:
     relative = np.abs(depth - offset)
     assert np.all(error <= 2.0**-11 * relative + 1e-7)
     assert error[40:].max() < 4e-5 and error.max() < 7e-4
+
+
+def test_decoded_depth_is_numpys_float16_widening_exactly() -> None:
+    """The fast (torch) widening gives NumPy's float32 bit for bit, for writable and read-only arrays alike,
+    including subnormals, infinities and NaN (a read-only one takes NumPy's own path, without a warning)."""
+    rng = np.random.default_rng(1)
+    stored = rng.normal(0, 0.3, (300, 300)).astype(np.float16)
+    stored[0, :4] = [np.inf, -np.inf, np.nan, np.float16(6e-8)]
+    offset = np.float32(0.6234)
+    oracle = stored.astype(np.float32) + offset
+    fast = decode_depth(stored, offset)
+    np.testing.assert_array_equal(fast.view(np.uint32)[1:], oracle.view(np.uint32)[1:])
+    np.testing.assert_array_equal(fast, oracle)  # NaN where NaN
+    frozen = stored.copy()
+    frozen.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_array_equal(decode_depth(frozen, offset), oracle)
+    assert fast.dtype == np.float32 and fast.flags.writeable
 
 
 def test_shard_items_equal_the_file_readers_on_1024_scenes(scenes_1024: Path, shards_1024: Path) -> None:
