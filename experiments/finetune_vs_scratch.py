@@ -2,54 +2,64 @@
 
     .venv/bin/python -m experiments.finetune_vs_scratch --root ../shared/data/cornell --folds 0 1 2 3 4
 
-For each fold of the object-wise split (``data.split=object``; an object's run of images never crosses parts),
-two ``effgrasp-train`` runs go side by side, one intra-op thread each, with the same data, seed and
-wall-clock budget (``++trainer.max_time``): one with ``init_from=--init`` (the pretrained weights), one
-from random weights.  Each selects its checkpoint on val and tests it once (what ``effgrasp-train`` does);
-the label-free centre crop and the exact rectangle metric are the data config's defaults.
+Two arms of `experiments.five_folds` (which runs them): for each fold of the object-wise split
+(``data.split=object``; an object's run of images never crosses parts), two ``effgrasp-train`` runs go side by
+side, one intra-op thread each, with the same data, seed and wall-clock budget (``++trainer.max_time``): one with
+``init_from=--init`` (the pretrained weights) and ``--finetune-extra``, one from random weights.  Each selects its
+checkpoint on val and tests it once (what ``effgrasp-train`` does); the label-free centre crop and the exact
+rectangle metric are the data config's defaults.
 
-A run whose ``metrics.json`` exists under ``--work/fold<F>/<arm>/`` is reused, so an interrupted sweep
-continues.  Writes ``--work/finetune_vs_scratch.json`` and ``.md``: per fold and arm the epochs run, val and
-test top-1 with their image counts, and the pooled test figure over the folds run (each image of the
-dataset is a test image in exactly one fold, so all five folds test every image once).
+A run whose ``metrics.json`` exists under ``--work/<arm>/fold<F>/`` is reused, so an interrupted sweep continues
+(an unfinished one starts again from nothing).  Writes ``--work/finetune_vs_scratch.json`` and ``.md``: per fold
+and arm val and test top-1 with their image counts, and the pooled test figure over the folds run (each image of
+the dataset is a test image in exactly one fold, so all five folds test every image once).
 
 With both arms, each fold's test images are also paired (every run's test stage writes ``predictions.csv``,
 `effgrasp.predictions`): the 2 × 2 table of the fold (both right, only fine-tuned, only scratch, both wrong)
 and, pooled over the folds, the difference fine-tuned − scratch with Newcombe's paired 95 % interval and the
-exact McNemar p (`effgrasp.compare`); the same as ``effgrasp-compare --work/fold*/finetune --
---work/fold*/scratch``. A fold whose runs have no ``predictions.csv`` (made before it existed) is left out of
-the paired figures and named.
+exact McNemar p (`effgrasp.compare`); the same as ``effgrasp-compare --work/finetune/fold* --
+--work/scratch/fold*``. A fold whose runs have no ``predictions.csv`` is left out of the paired figures and named.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
+
+from experiments import five_folds
 
 ARMS = ("finetune", "scratch")
 PAIRED_KEYS = ("both", "only_a", "only_b", "neither", "n")
 
 
-def run_command(arm: str, fold: int, args: argparse.Namespace, run_dir: Path) -> list[str]:
-    """The ``effgrasp-train`` command line of one arm of one fold."""
-    from effgrasp.train import trainer_max_time
-
-    command = [
-        sys.executable, "-m", "effgrasp.train",
-        f"data={args.data}", f"data.root={args.root}", "data.split=object", f"data.fold={fold}",
-        f"model={args.model}", f"data.modality={args.modality}", f"data.output_size={args.output_size}",
-        f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time={trainer_max_time(args.budget_min)}",
-        "trainer.enable_progress_bar=false", "~callbacks.progress_bar", f"seed={args.seed}",
-        f"paths.output_dir={run_dir}", *args.extra,
-    ]
+def arm_overrides(arm: str, args: argparse.Namespace) -> list[str]:
+    """The `five_folds` arm of ``arm``: the modality and ``--extra``, and for the fine-tune its init and recipe."""
+    overrides = [f"data.modality={args.modality}", *args.extra]
     if arm == "finetune":
-        command += [f"init_from={args.init}", *args.finetune_extra]
-    return command
+        overrides += [f"init_from={args.init}", *args.finetune_extra]
+    return overrides
+
+
+def folds_args(args: argparse.Namespace) -> argparse.Namespace:
+    """The `experiments.five_folds` settings of this sweep (its arms: ``--arms``, side by side)."""
+    argv = ["--root", str(args.root), "--data", args.data, "--folds", *map(str, args.folds),
+            "--budget-min", str(args.budget_min), "--model", args.model, "--output-size", str(args.output_size),
+            "--max-epochs", str(args.max_epochs), "--seed", str(args.seed), "--threads", str(args.threads),
+            "--parallel", str(len(args.arms)), "--work", str(args.work)]
+    for arm in args.arms:
+        argv += ["--arm", arm, *arm_overrides(arm, args)]
+    return five_folds.parse_args(argv)
+
+
+def run_dir(args: argparse.Namespace, arm: str, fold: int) -> Path:
+    return args.work / arm / f"fold{fold}"
+
+
+def run_command(arm: str, fold: int, args: argparse.Namespace, out: Path) -> list[str]:
+    """The ``effgrasp-train`` command line of one arm of one fold (`five_folds.train_command`)."""
+    return five_folds.train_command(arm_overrides(arm, args), fold, folds_args(args), out)
 
 
 def arm_figures(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -64,27 +74,6 @@ def arm_figures(metrics: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run_fold(fold: int, args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    """Both arms of one fold, side by side (reusing finished runs); their figures."""
-    jobs = {}
-    for arm in args.arms:
-        run_dir = args.work / f"fold{fold}" / arm
-        if not (run_dir / "metrics.json").exists():
-            run_dir.mkdir(parents=True, exist_ok=True)
-            env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
-            log = open(run_dir / "stdout.log", "w")  # noqa: SIM115 - closed after wait below
-            jobs[arm] = (subprocess.Popen(run_command(arm, fold, args, run_dir), env=env, stdout=log,
-                                          stderr=subprocess.STDOUT), log)
-    for arm, (process, log) in jobs.items():
-        process.wait()
-        log.close()
-        if process.returncode:
-            raise RuntimeError(f"fold {fold} {arm}: effgrasp-train failed (rc {process.returncode}); "
-                               f"see {args.work / f'fold{fold}' / arm / 'stdout.log'}")
-    return {arm: arm_figures(json.loads((args.work / f"fold{fold}" / arm / "metrics.json").read_text()))
-            for arm in args.arms}
-
-
 def pooled(results: dict[int, dict[str, dict[str, Any]]], arm: str) -> dict[str, Any]:
     """Test images right / tested over the folds run, for one arm."""
     correct = sum(fold[arm]["test_correct"] for fold in results.values())
@@ -92,24 +81,22 @@ def pooled(results: dict[int, dict[str, dict[str, Any]]], arm: str) -> dict[str,
     return {"test_correct": correct, "test_n": total, "test_acc": correct / total if total else float("nan")}
 
 
-def paired_folds(results: dict[int, dict[str, dict[str, Any]]], work: Path) -> dict[str, Any] | None:
+def paired_folds(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespace) -> dict[str, Any] | None:
     """Fine-tuned against scratch on each fold's test images (their ``predictions.csv``), pooled over the folds:
     ``{"folds": {fold: 2 x 2 table}, "pooled": effgrasp.compare.summarize(...), "unpaired": [fold, ...]}``;
     None unless both arms ran."""
-    from effgrasp.compare import aligned_decisions, paired_table, pool_tables, summarize
-    from effgrasp.predictions import PREDICTIONS_FILE, read_predictions
+    from effgrasp.compare import compare_runs
+    from effgrasp.predictions import PREDICTIONS_FILE
 
     if not all(arm in next(iter(results.values()), {}) for arm in ARMS):
         return None
-    folds, unpaired = {}, []
-    for fold in sorted(results):
-        files = [work / f"fold{fold}" / arm / PREDICTIONS_FILE for arm in ARMS]
-        if not all(f.is_file() for f in files):
-            unpaired.append(fold)
-            continue
-        folds[fold] = paired_table(*aligned_decisions(*(read_predictions(f) for f in files), *map(str, files)))
-    return {"folds": folds, "pooled": summarize(pool_tables(list(folds.values()))) if folds else None,
-            "unpaired": unpaired}
+    paired = [f for f in sorted(results) if all((run_dir(args, a, f) / PREDICTIONS_FILE).is_file() for a in ARMS)]
+    unpaired = [f for f in sorted(results) if f not in paired]
+    if not paired:
+        return {"folds": {}, "pooled": None, "unpaired": unpaired}
+    result = compare_runs(*([run_dir(args, arm, f) for f in paired] for arm in ARMS))
+    tables = {fold: {key: pair[key] for key in PAIRED_KEYS} for fold, pair in zip(paired, result["pairs"], strict=True)}
+    return {"folds": tables, "pooled": result["pooled"], "unpaired": unpaired}
 
 
 def paired_lines(paired: dict[str, Any] | None) -> list[str]:
@@ -140,7 +127,7 @@ def table(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespac
 
     recipe = f" with `{' '.join(args.finetune_extra)}`" if args.finetune_extra else ""
     lines = [f"`data={args.data}` object-wise folds, `{args.model}` `{args.modality}` at {args.output_size}², "
-             f"{args.budget_min} min per run, {args.threads} thread(s), seed {args.seed}"
+             f"{args.budget_min:g} min per run, {args.threads} thread(s), seed {args.seed}"
              f"{'; both arms: `' + ' '.join(args.extra) + '`' if args.extra else ''}; "
              f"fine-tuned from `{args.init}`{recipe}.", "",
              "| fold | train / val / test images | " + " | ".join(f"{a} val | {a} test" for a in args.arms) + " |",
@@ -158,7 +145,7 @@ def table(results: dict[int, dict[str, dict[str, Any]]], args: argparse.Namespac
         figures = pooled(results, arm)
         pooled_cells.append(f" | **{rate_with_interval(figures['test_correct'], figures['test_n'])}**")
     lines.append("| pooled test | |" + "".join(pooled_cells) + " |")
-    lines += paired_lines(paired_folds(results, args.work))
+    lines += paired_lines(paired_folds(results, args))
     return "\n".join(lines) + "\n"
 
 
@@ -168,7 +155,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--data", default="cornell", help="data config group (data=...)")
     parser.add_argument("--init", type=Path, default=Path("weights/effgrasp_lite-d.ckpt"))
     parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--budget-min", type=int, default=25)
+    parser.add_argument("--budget-min", type=float, default=25.0)
     parser.add_argument("--model", default="effgrasp_lite")
     parser.add_argument("--modality", default="d")
     parser.add_argument("--output-size", type=int, default=224)
@@ -187,16 +174,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
-    results: dict[int, dict[str, dict[str, Any]]] = {}
-    for fold in args.folds:
-        results[fold] = run_fold(fold, args)
-        text = table(results, args)
-        (args.work / "finetune_vs_scratch.md").write_text(text)
-        payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in args.arms},
-                   "paired": paired_folds(results, args.work),
-                   "settings": {k: str(v) for k, v in vars(args).items()}}
-        (args.work / "finetune_vs_scratch.json").write_text(json.dumps(payload, indent=2))
-        print(text, flush=True)
+    args.work.mkdir(parents=True, exist_ok=True)
+    five_folds.run_jobs(folds_args(args))
+    results = {fold: {arm: arm_figures(json.loads((run_dir(args, arm, fold) / "metrics.json").read_text()))
+                      for arm in args.arms} for fold in args.folds}
+    text = table(results, args)
+    (args.work / "finetune_vs_scratch.md").write_text(text)
+    payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in args.arms},
+               "paired": paired_folds(results, args), "settings": {k: str(v) for k, v in vars(args).items()}}
+    (args.work / "finetune_vs_scratch.json").write_text(json.dumps(payload, indent=2))
+    print(text, flush=True)
     return payload
 
 

@@ -29,7 +29,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 JACQUARD_DEPTHS = {"perfect": [], "stereo": ["data.dataset.depth=stereo"]}  # the eval overrides of each
 
@@ -52,17 +52,24 @@ def eval_command(checkpoint: str, overrides: list[str], args: argparse.Namespace
             f"paths.output_dir={out}", *overrides]
 
 
-def job_script(arm: list[str], fold: int, args: argparse.Namespace, run_dir: Path) -> list[list[str]]:
-    """The commands of one job: the training run (unless finished), then its Jacquard evaluations (unless done)."""
-    commands = []
+class Step(NamedTuple):
+    """One step of a job: ``kind="train"`` with its command line, or ``kind="eval"`` with a Jacquard column's name
+    (its command needs the checkpoint that the training selects, so it is made when the step starts)."""
+
+    kind: str
+    value: list[str] | str
+
+
+def job_script(arm: list[str], fold: int, args: argparse.Namespace, run_dir: Path) -> list[Step]:
+    """The steps of one job: the training run (unless finished), then its Jacquard evaluations (unless done)."""
+    steps = []
     if not (run_dir / "metrics.json").is_file():
         shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run starts again: no run exceeds its budget
-        commands.append(train_command(arm, fold, args, run_dir))
-    if args.jacquard:
-        for name in jacquard_columns(args):
-            if not (run_dir / name / "metrics.json").is_file():
-                commands.append(["EVAL", name])
-    return commands
+        steps.append(Step("train", train_command(arm, fold, args, run_dir)))
+    for name in jacquard_columns(args):
+        if not (run_dir / name / "metrics.json").is_file():
+            steps.append(Step("eval", name))
+    return steps
 
 
 def jacquard_columns(args: argparse.Namespace) -> dict[str, list[str]]:
@@ -77,14 +84,15 @@ def run_jobs(args: argparse.Namespace) -> None:
     env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads),
                PYTHONWARNINGS="ignore")
     pending = [(fold, name) for fold in args.folds for name in args.arms]
-    running: list[tuple[subprocess.Popen, Any, tuple[int, str], list[list[str]]]] = []
+    running: list[tuple[subprocess.Popen, Any, tuple[int, str], list[Step]]] = []
 
-    def start(fold: int, name: str, commands: list[list[str]]) -> None:
+    def start(fold: int, name: str, commands: list[Step]) -> None:
         run_dir = args.work / name / f"fold{fold}"
-        command = commands.pop(0)
-        if command[0] == "EVAL":
+        step = commands.pop(0)
+        command = step.value
+        if step.kind == "eval":
             checkpoint = json.loads((run_dir / "metrics.json").read_text())["checkpoint"]
-            command = eval_command(checkpoint, jacquard_columns(args)[command[1]], args, run_dir / command[1])
+            command = eval_command(checkpoint, jacquard_columns(args)[step.value], args, run_dir / step.value)
         run_dir.mkdir(parents=True, exist_ok=True)
         log = open(run_dir / "jobs.log", "a")  # noqa: SIM115 - closed when the process ends
         log.write(" ".join(command) + "\n")

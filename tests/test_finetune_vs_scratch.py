@@ -1,4 +1,5 @@
-"""`experiments.finetune_vs_scratch`: both arms of a fold run with the same settings, and the table pools them."""
+"""`experiments.finetune_vs_scratch` (two arms of `experiments.five_folds`): both arms of a fold run with the same
+settings, and the table pools them."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def test_a_fold_runs_both_arms_and_pools_their_test_images(synthetic_root, tmp_p
             "++trainer.limit_train_batches=1"]
     payload = finetune_vs_scratch.main(argv)
 
-    runs = {arm: json.loads((work / "fold0" / arm / "metrics.json").read_text()) for arm in ("finetune", "scratch")}
+    runs = {arm: json.loads((work / arm / "fold0" / "metrics.json").read_text()) for arm in ("finetune", "scratch")}
     assert any(o.startswith("init_from=") for o in runs["finetune"]["overrides"])
     assert not any(o.startswith("init_from=") for o in runs["scratch"]["overrides"])
     assert runs["finetune"]["n"] == runs["scratch"]["n"]
@@ -52,10 +53,10 @@ def test_a_fold_runs_both_arms_and_pools_their_test_images(synthetic_root, tmp_p
     assert fold["both"] + fold["only_b"] == payload["folds"][0]["scratch"]["test_correct"]
     pooled = payload["paired"]["pooled"]
     assert {k: pooled[k] for k in fold} == fold and "Fine-tuned − scratch: **" in text
-    same = compare_runs([work / "fold0" / "finetune"], [work / "fold0" / "scratch"])["pooled"]
+    same = compare_runs([work / "finetune" / "fold0"], [work / "scratch" / "fold0"])["pooled"]
     assert same == pooled  # what effgrasp-compare says of the same two runs
 
     # finished runs are reused, not run again
-    stamps = {arm: (work / "fold0" / arm / "metrics.json").stat().st_mtime_ns for arm in runs}
+    stamps = {arm: (work / arm / "fold0" / "metrics.json").stat().st_mtime_ns for arm in runs}
     assert finetune_vs_scratch.main(argv) == payload
-    assert stamps == {arm: (work / "fold0" / arm / "metrics.json").stat().st_mtime_ns for arm in runs}
+    assert stamps == {arm: (work / arm / "fold0" / "metrics.json").stat().st_mtime_ns for arm in runs}
