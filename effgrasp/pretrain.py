@@ -205,7 +205,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--depth-norm", default="table", choices=["mean", "table"],
+    parser.add_argument("--depth-norm", default="table", choices=["mean", "table", "table_bg"],
                         help="the depth input's normalisation (data.depth_norm; table: view-robust, the shipped file's)")
     parser.add_argument("--data-dir", default="data/synthetic-randomized", help="where the scenes are kept")
     parser.add_argument("--regenerate", action="store_true",

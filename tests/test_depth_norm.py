@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from effgrasp.data.depth_norm import normalise_depth, table_relative
+import cv2
+
+from effgrasp.data.depth_norm import BACKGROUND_RISE, background_mask, normalise_depth, table_plane, table_relative
 from effgrasp.data.sample import network_input
 
 
@@ -164,3 +166,108 @@ def test_init_from_takes_the_checkpoints_depth_norm_unless_given(tmp_path) -> No
     cfg.init_from = str(old)
     cfg.data.depth_norm = "table"
     assert init_config(cfg, []).data.depth_norm == "mean"  # a checkpoint from before depth_norm: mean
+
+
+# ------------------------------------------------------------------ table_bg: what does not rest on the table
+
+TABLE_EDGE_X, WALL_X, FLOOR_Z = 0.70, 0.85, -0.70  # metres, world frame: table top z = 0 for x <= its edge
+BOX = ((0.62, 0.70), (-0.06, 0.06), (0.0, 0.09))  # a 9 cm box standing at the table's edge (x, y, z ranges)
+
+
+def _camera_rays(side: int = 224, fov_deg: float = 55.0) -> tuple[np.ndarray, np.ndarray]:
+    """A pinhole camera 0.75 m above the table looking at (0.45, 0, 0): its centre and ``(side, side, 3)`` world
+    rays scaled so that each ray's camera-z component is 1 (so a ray parameter is the z-depth)."""
+    centre = np.array([0.0, 0.0, 0.75])
+    forward = np.array([0.45, 0.0, 0.0]) - centre
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    camera = ray_directions(side, fov_deg)  # OpenCV frame: x right, y down, z forward, z = 1
+    return centre, camera[..., :1] * right + camera[..., 1:2] * down + camera[..., 2:] * forward
+
+
+def _hit(t: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    return np.where(valid & (t > 0), t, np.inf)
+
+
+def _wall_scene(box: bool = True) -> dict[str, np.ndarray]:
+    """Ray-cast z-depth ``(224, 224)`` of a finite table, a floor 0.7 m below it beyond its edge, a wall 15 cm
+    behind the edge (rising to 2 m), and (``box``) the box at the edge; with masks of what each pixel sees and
+    the table plane's own depth at every pixel (the oracle of ``depth - surface``)."""
+    centre, rays = _camera_rays()
+    dx, dz = rays[..., 0], rays[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_plane = -centre[2] / dz  # the table plane z = 0, unbounded
+        x_plane = centre[0] + t_plane * dx
+        t_floor = (FLOOR_Z - centre[2]) / dz
+        x_floor = centre[0] + t_floor * dx
+        t_wall = (WALL_X - centre[0]) / dx
+        z_wall = centre[2] + t_wall * dz
+        low = np.array([r[0] for r in BOX]) - centre
+        high = np.array([r[1] for r in BOX]) - centre
+        near = np.minimum(low / rays, high / rays).max(axis=-1)
+        far = np.maximum(low / rays, high / rays).min(axis=-1)
+    hits = {
+        "table": _hit(t_plane, x_plane <= TABLE_EDGE_X),
+        "floor": _hit(t_floor, (x_floor > TABLE_EDGE_X) & (x_floor < WALL_X)),
+        "wall": _hit(t_wall, (z_wall >= FLOOR_Z) & (z_wall <= 2.0)),
+        "box": _hit(near, (near <= far) & box),
+    }
+    depth = np.minimum.reduce(list(hits.values()))
+    assert np.isfinite(depth).all()
+    seen = {name: t == depth for name, t in hits.items()}
+    return {"depth": depth.astype(np.float32), "plane": t_plane, **seen}
+
+
+def test_a_wall_behind_a_finite_table_reads_as_background_and_the_box_at_its_edge_is_kept() -> None:
+    """Under ``table`` the wall's part above the table level reads as an object tens of centimetres tall across
+    the top of the image (the band a net grasps at on Cornell) and the box at the edge reads too tall; under
+    ``table_bg`` the wall reads as the table, while the box standing at the table's edge keeps its analytic
+    reading (box depth minus the table plane's depth along the same ray) and the bare table stays ≈ 0."""
+    scene = _wall_scene()
+    depth, plane = scene["depth"], scene["plane"]
+    wall_above_table = scene["wall"] & (plane - depth > 0.05)
+    assert wall_above_table[0].all() and wall_above_table.sum() > 2000  # a band across the top border
+    assert scene["box"].sum() > 300 and not scene["box"][0].any()
+    table = table_relative(depth)
+    assert table[wall_above_table].min() < -0.25  # the bug: a 25+ cm "object" along the border
+
+    relative = table_relative(depth, background=True)
+    on_wall = np.abs(relative[scene["wall"]])
+    assert on_wall.max() < BACKGROUND_RISE  # the wall's foot, under the rise a surface needs to be raised,
+    assert (on_wall > 2e-3).mean() < 0.02  # is one image row; the rest of the wall reads as the table
+    inner = cv2.erode(scene["box"].astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)  # off its outline
+    oracle = (depth - plane)[inner]
+    np.testing.assert_allclose(relative[inner], oracle, atol=3e-3)
+    assert oracle.min() < -0.07
+    # under table the wall's foot below the table level (farther than the plane) lifts the closing around the box
+    assert (table[inner] - oracle).min() < -0.05
+    near_box = cv2.dilate(scene["box"].astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    bare = scene["table"] & ~near_box & (np.arange(224)[:, None] > 120)
+    assert np.abs(relative[bare]).max() < 2e-3
+    # the same scene without a wall's height at the border: nothing is dropped
+    assert not background_mask(depth, table_plane(depth))[scene["box"]].any()
+    assert normalise_depth(depth, depth_norm="table_bg").max() <= 1.0
+
+
+def test_a_tabletop_object_cut_by_the_image_border_is_kept() -> None:
+    """A 10 cm slab running off the left border (the crop cuts it) is lower than ``BACKGROUND_HEIGHT``: kept;
+    the same slab 45 cm tall (a shelf at the border) goes to the background; scenes with no such surface read
+    as under ``table`` (within a millimetre: the plane fit's own error, clamped)."""
+    side = 224
+    table = plane_depth(side, 55.0, 35.0, 60.0, 0.8)
+    for height, dropped in ((0.10, False), (0.45, True)):
+        top = plane_depth(side, 55.0, 35.0, 60.0, 0.8, height=height)
+        depth = table.copy()
+        depth[90:150, :50] = top[90:150, :50]
+        relative = table_relative(depth, background=True)
+        expected = top[96:144, :40] - table[96:144, :40]
+        if dropped:
+            assert np.abs(relative[96:144, :40]).max() < 3e-3, np.abs(relative[96:144, :40]).max()
+        else:
+            np.testing.assert_allclose(relative[96:144, :40], expected, atol=3e-3)
+    for depth in (_slab_scene()[0], plane_depth(side, 55.0, 40.0, 90.0, 0.8)):
+        np.testing.assert_allclose(table_relative(depth, background=True), table_relative(depth), atol=1e-3)
+        np.testing.assert_allclose(normalise_depth(depth, depth_norm="table_bg"),
+                                   normalise_depth(depth, depth_norm="table"), atol=1e-3)

@@ -20,7 +20,7 @@ batch_size: 8
 # up to 8 per GPU); persistent across epochs; any number overrides it
 num_workers: ${workers:${oc.select:trainer.accelerator,cpu},${oc.select:trainer.devices,1}}
 photometric: true  # with augment: rgb brightness/contrast/hue, depth noise and holes
-depth_norm: mean  # depth channel: mean = clip(d - mean(d), ±1) (GG-CNN, the paper); table = relative to the fitted table (view-robust)
+depth_norm: mean  # depth channel: mean = clip(d - mean(d), ±1) (GG-CNN, the paper); table = relative to the fitted table (view-robust); table_bg = table, walls and stacks beyond it read as background
 mix_root: null  # synthetic scenes mixed into the train batches (effgrasp/data/mixing.py), e.g. data/synthetic-randomized/train
 mix_fraction: 0.5  # their share of each training epoch
 mix_depth: stereo  # which depth file of the scenes is read

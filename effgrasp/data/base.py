@@ -55,7 +55,8 @@ class GraspDataset(Dataset):
         cache_max_bytes: the memory cache's budget (None: unbounded; `effgrasp.data.cache.memory_budget`).
         seed: seed of the augmentation (item ``i`` at epoch ``e`` draws from ``SeedSequence([seed, e, i])``).
         photometric: with ``augment``, also rgb colour jitter and depth noise / holes (never without it).
-        depth_norm: the depth channel's normalisation, ``"mean"`` or ``"table"`` (:mod:`effgrasp.data.depth_norm`).
+        depth_norm: the depth channel's normalisation, ``"mean"``, ``"table"`` or ``"table_bg"``
+            (:mod:`effgrasp.data.depth_norm`).
 
     Indexing: ``ds[i]`` (uses ``ds.epoch``, default 0) or ``ds[(epoch, i)]`` returns the training item
     ``{"image": (C, S, S), "q", "cos", "sin", "width": (1, S, S) float32, "polygons": (N, 4, 2) float32

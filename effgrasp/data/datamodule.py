@@ -143,7 +143,8 @@ class GraspDataModule(L.LightningDataModule):
             workers are persistent, so it lasts across epochs); ``"disk"`` shares one cache across workers
             and runs.  In the main process the train and eval readers share one memory cache.
         test_root: optional folder of separate test data (same format); see the module docstring.
-        depth_norm: the depth channel's normalisation, ``"mean"`` (GG-CNN's) or ``"table"`` (view-robust),
+        depth_norm: the depth channel's normalisation, ``"mean"`` (GG-CNN's), ``"table"`` (view-robust)
+            or ``"table_bg"`` (``table`` with what does not rest on the table read as background),
             :mod:`effgrasp.data.depth_norm`; checkpoints record it.
         mix_root, mix_fraction, mix_depth: synthetic scenes (a folder of ``effgrasp-synth`` output, read with
             their ``mix_depth`` depth file) mixed into the train loader as ``mix_fraction`` of each epoch

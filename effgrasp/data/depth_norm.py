@@ -20,6 +20,19 @@ oblique camera the bare table alone spans a metre of depth (Cornell: 0.76 → 2.
 
 Objects narrower than the window in at least one direction are kept whole; a larger one keeps its outline.
 
+``table_bg``: ``table``, with the surfaces that do not rest on the table read as background (0, the table's
+level) before the closing — a wall or shelf behind a finite table, boxes stacked beyond its edge.  After the
+plane fit these read as an object 30-70 cm tall across the top of a Cornell crop (issue 32), where a net puts
+wrong grasps.  The rule (:func:`background_mask`): split the pixels raised more than ``BACKGROUND_RISE`` above
+the plane into surfaces at every depth step over ``BACKGROUND_STEP`` (an object's outline against what lies
+behind it), and drop each surface that touches the image border *and* reaches more than ``BACKGROUND_HEIGHT``
+above the plane — higher than a graspable tabletop object stands.  What lies farther than the table plane
+(a floor beyond the edge, the foot of a wall below the table's level) reads 0 too, before the closing: under
+``table`` such a lower surround lifts the closing, and an object standing at the table's edge reads taller than
+it is (9 cm too tall for a 9 cm box in the ray-cast test).  An object on the table, at its edge or in front of a
+wall with a gap behind it, is kept; one that leans on the wall (no depth step between them) or rises more than
+30 cm at the border goes with it (``tests/test_depth_norm.py``, a ray-cast scene).
+
 Holes (NaN, inf, values <= 0: a sensor's missing pixels) are filled first along the table (:func:`without_holes`:
 the plane of step 1 plus the residual from it inpainted from each hole's rim), so a hole reads what surrounds
 it — ≈ 0 on the table, the object's height on an object — under both normalisations; a map that is all holes
@@ -33,11 +46,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-DEPTH_NORMS = ("mean", "table")
+DEPTH_NORMS = ("mean", "table", "table_bg")
 PLANE_GRID = 32  # grid points per side used by the plane fit
 PLANE_ITERATIONS = 6
 PLANE_KEEP = 0.5
 TABLE_WINDOW = 0.35  # closing window as a fraction of the image side
+BACKGROUND_RISE = 0.015  # metres above the table plane from which a pixel is part of a raised surface
+BACKGROUND_STEP = 0.02  # metres of depth between neighbours that separate two surfaces
+BACKGROUND_HEIGHT = 0.30  # metres: a raised surface at the image border reaching higher is background
 
 
 def check_depth_norm(depth_norm: str) -> str:
@@ -98,17 +114,60 @@ def without_holes(depth: np.ndarray) -> np.ndarray | None:
     return np.where(holes, plane + filled, depth).astype(np.float32)
 
 
-def table_relative(depth: np.ndarray, window: int | None = None) -> np.ndarray:
+def background_mask(depth: np.ndarray, surface: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the raised surfaces of ``depth`` that do not rest on the table (module doc, ``table_bg``).
+
+    Args:
+        depth: ``(H, W)`` float32 metres without holes.
+        surface: ``(H, W)`` float32 metres, the fitted table plane (:func:`table_plane`).
+    """
+    height = surface - depth  # metres nearer the camera than the table plane
+    raised = height > BACKGROUND_RISE
+    none = np.zeros(depth.shape, bool)
+    if not raised.any():
+        return none
+    steps = none.copy()
+    rows = np.abs(np.diff(depth, axis=0)) > BACKGROUND_STEP
+    steps[1:] |= rows
+    steps[:-1] |= rows
+    cols = np.abs(np.diff(depth, axis=1)) > BACKGROUND_STEP
+    steps[:, 1:] |= cols
+    steps[:, :-1] |= cols
+    cells = raised & ~steps
+    count, labels = cv2.connectedComponents(cells.astype(np.uint8), connectivity=4)
+    if count <= 1:
+        return none
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    border = border[border > 0]
+    if not border.size:
+        return none
+    tallest = np.full(count, -np.inf)
+    np.maximum.at(tallest, labels[cells], height[cells])
+    chosen = border[tallest[border] > BACKGROUND_HEIGHT]
+    if not chosen.size:
+        return none
+    mask = np.isin(labels, chosen)
+    # the outline pixels (a step) between a background surface and its raised neighbours go with it
+    grown = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return mask | (grown & raised & steps)
+
+
+def table_relative(depth: np.ndarray, window: int | None = None, background: bool = False) -> np.ndarray:
     """``depth - surface`` ``(H, W)`` float32 metres: ≈ 0 on the table and the background, negative on objects;
     holes read what surrounds them (:func:`without_holes`), a map of holes only reads 0.
 
     ``window``: side of the closing's square in pixels (default ``TABLE_WINDOW`` of the shorter side, odd).
+    ``background``: the surfaces of :func:`background_mask` read 0 (``depth_norm="table_bg"``).
     """
     filled = without_holes(depth)
     if filled is None:
         return np.zeros(depth.shape, np.float32)
     depth = filled
-    residual = depth - table_plane(depth)
+    surface = table_plane(depth)
+    residual = depth - surface
+    if background:
+        residual[background_mask(depth, surface)] = 0.0
+        np.minimum(residual, 0.0, out=residual)  # nothing rests below the table: beyond its edge is background
     if window is None:
         window = int(round(TABLE_WINDOW * min(depth.shape))) | 1
     if window > 1:
@@ -129,8 +188,8 @@ def normalise_depth(depth: np.ndarray, out: np.ndarray | None = None, depth_norm
         if filled is None:
             filled = np.zeros(depth.shape, np.float32)
         out = np.subtract(filled, filled.mean(), out=out)
-    elif depth_norm == "table":
-        relative = table_relative(depth)
+    elif depth_norm in ("table", "table_bg"):
+        relative = table_relative(depth, background=depth_norm == "table_bg")
         if out is None:
             out = relative
         else:
