@@ -5,12 +5,17 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
-import cv2
-
-from effgrasp.data.depth_norm import BACKGROUND_RISE, background_mask, normalise_depth, table_plane, table_relative
+from effgrasp.data.depth_norm import (
+    BACKGROUND_RISE,
+    background_mask,
+    normalise_depth,
+    table_plane,
+    table_relative,
+)
 from effgrasp.data.sample import network_input
 
 
