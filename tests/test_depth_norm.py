@@ -141,7 +141,7 @@ def test_holes_read_what_surrounds_them_under_the_mean_normalisation() -> None:
 
 
 @pytest.mark.parametrize("hole", [0.0, np.nan, -1.0])
-@pytest.mark.parametrize("depth_norm", ["mean", "table"])
+@pytest.mark.parametrize("depth_norm", ["mean", "table", "table_bg"])
 def test_a_map_of_holes_reads_zero_and_a_tiny_map_fits(hole: float, depth_norm: str) -> None:
     assert np.array_equal(normalise_depth(np.full((8, 8), hole, np.float32), depth_norm=depth_norm),
                           np.zeros((8, 8), np.float32))
