@@ -95,14 +95,14 @@ LIMITS = {
         "as for the torch runtime: the fp32 network is the frame's cost on a CPU without bf16 units."),
 }
 # The shard loader's rows (one per source kind): the item's own work, not the reading, limits them (read 0.35 ms
-# of 9-12 ms, the stages row). The generated scenes carry ~300 labelled grasps each (real Jacquard tens), so the
+# of 7-12 ms, the stages row). The generated scenes carry ~300 labelled grasps each (real Jacquard tens), so the
 # Gaussian encoder (one scatter per grasp's pixels) is half an item; the random affine + photometric
-# augmentation (albumentations, rgb and depth at 300²) about 4.8 ms on any source.
-_SHARD_LIMIT = ("the item's work after the read (row 'shard item stages': read ~0.35 ms, augment ~4.8 ms, network "
-                "input ~0.6 ms, Gaussian targets 2.8 ms on real Jacquard and 6.2 ms on the generated scenes, whose "
-                "~300 grasps a scene are ~10x Jacquard's), plus ~1 ms of litdata's per-item cost; the file "
-                "reader's cached pass does the same work. More loader processes (`data.num_workers`, one a core) "
-                "scale it; a faster augmentation is the next lever.")
+# augmentation (albumentations, rgb and depth at 300²) 3-5 ms on any source.
+_SHARD_LIMIT = ("the item's work after the read (row 'shard item stages': read ~0.3 ms, augment 3-5 ms, network "
+                "input ~0.5 ms, Gaussian targets 2.5 ms on real Jacquard and 4-6 ms on the generated scenes, whose "
+                "~300 grasps a scene are ~10x Jacquard's; the range spans the two AMD EPYC hosts measured), plus "
+                "~1 ms of litdata's per-item cost; the file reader's cached pass does the same work. More loader "
+                "processes (`data.num_workers`, one a core) scale it; a faster augmentation is the next lever.")
 for _source in ("synthetic 1024²", "real Jacquard"):
     for _row in ("shards, first epoch", "shards, later epochs"):
         LIMITS[f"loader {_source}: {_row}"] = _SHARD_LIMIT
@@ -181,35 +181,24 @@ def wait_for_quiet(max_wait: float, poll: float = 5.0) -> float:
     return load
 
 
-
 def cpu_flags() -> str:
     """The CPU's vector/matrix extensions that matter for the precision policy (from /proc/cpuinfo)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                flags = line.split(":", 1)[1].split()
-                wanted = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2", "avx_vnni")]
-                return " ".join(wanted) + ("" if any("bf16" in f for f in flags) else " (no bf16 instructions)")
-    except OSError:
-        pass
-    return ""
+    from effgrasp.precision import cpu_info
+
+    flags = cpu_info().get("flags", "").split()
+    if not flags:
+        return ""
+    wanted = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2", "avx_vnni")]
+    return " ".join(wanted) + ("" if any("bf16" in f for f in flags) else " (no bf16 instructions)")
 
 
 def cpu_generation() -> str:
     """``family F model M stepping S`` from /proc/cpuinfo: the model name alone ("AMD EPYC") hides which
     generation a cloud host is, and two of them differ by ~1.5× in these benchmarks."""
-    fields: dict[str, str] = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key in ("cpu family", "model", "stepping") and key not in fields:
-                fields[key] = value.strip()
-            if not line.strip() and fields:
-                break
-    except OSError:
-        return ""
-    return " ".join(f"{k.replace('cpu ', '')} {v}" for k, v in fields.items())
+    from effgrasp.precision import cpu_info
+
+    info = cpu_info()
+    return " ".join(f"{k.replace('cpu ', '')} {info[k]}" for k in ("cpu family", "model", "stepping") if k in info)
 
 
 def ram_gib() -> float | None:

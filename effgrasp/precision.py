@@ -96,18 +96,31 @@ def inference_precision(precision: str | int | None) -> str | None:
         raise ConfigError(f"{err}, or int8 (runtime=onnxruntime|openvino)") from None
 
 
+def cpu_info() -> dict[str, str]:
+    """The first processor's ``key: value`` fields of ``/proc/cpuinfo`` (``"model name"``, ``"flags"``,
+    ``"cpu family"``, ``"model"``, ...); empty where the file cannot be read."""
+    from pathlib import Path
+
+    fields: dict[str, str] = {}
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return fields
+    for line in lines:
+        if not line.strip():
+            if fields:
+                break
+            continue
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``), else ``platform.processor()``, else ``"unknown"``."""
     import platform
-    from pathlib import Path
 
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    return cpu_info().get("model name") or platform.processor() or "unknown"
 
 
 def cpu_has_bf16_matmul() -> bool:

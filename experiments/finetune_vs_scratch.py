@@ -53,10 +53,6 @@ def folds_args(args: argparse.Namespace) -> argparse.Namespace:
     return five_folds.parse_args(argv)
 
 
-def run_dir(args: argparse.Namespace, arm: str, fold: int) -> Path:
-    return args.work / arm / f"fold{fold}"
-
-
 def run_command(arm: str, fold: int, args: argparse.Namespace, out: Path) -> list[str]:
     """The ``effgrasp-train`` command line of one arm of one fold (`five_folds.train_command`)."""
     return five_folds.train_command(arm_overrides(arm, args), fold, folds_args(args), out)
@@ -90,11 +86,12 @@ def paired_folds(results: dict[int, dict[str, dict[str, Any]]], args: argparse.N
 
     if not all(arm in next(iter(results.values()), {}) for arm in ARMS):
         return None
-    paired = [f for f in sorted(results) if all((run_dir(args, a, f) / PREDICTIONS_FILE).is_file() for a in ARMS)]
+    paired = [f for f in sorted(results)
+              if all((five_folds.run_dir(args, a, f) / PREDICTIONS_FILE).is_file() for a in ARMS)]
     unpaired = [f for f in sorted(results) if f not in paired]
     if not paired:
         return {"folds": {}, "pooled": None, "unpaired": unpaired}
-    result = compare_runs(*([run_dir(args, arm, f) for f in paired] for arm in ARMS))
+    result = compare_runs(*([five_folds.run_dir(args, arm, f) for f in paired] for arm in ARMS))
     tables = {fold: {key: pair[key] for key in PAIRED_KEYS} for fold, pair in zip(paired, result["pairs"], strict=True)}
     return {"folds": tables, "pooled": result["pooled"], "unpaired": unpaired}
 
@@ -176,8 +173,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     five_folds.run_jobs(folds_args(args))
-    results = {fold: {arm: arm_figures(json.loads((run_dir(args, arm, fold) / "metrics.json").read_text()))
-                      for arm in args.arms} for fold in args.folds}
+    metrics = {(fold, arm): json.loads((five_folds.run_dir(args, arm, fold) / "metrics.json").read_text())
+               for fold in args.folds for arm in args.arms}
+    results = {fold: {arm: arm_figures(metrics[fold, arm]) for arm in args.arms} for fold in args.folds}
     text = table(results, args)
     (args.work / "finetune_vs_scratch.md").write_text(text)
     payload = {"folds": results, "pooled": {arm: pooled(results, arm) for arm in args.arms},

@@ -34,7 +34,12 @@ from typing import Any, NamedTuple
 JACQUARD_DEPTHS = {"perfect": [], "stereo": ["data.dataset.depth=stereo"]}  # the eval overrides of each
 
 
-def train_command(arm: list[str], fold: int, args: argparse.Namespace, run_dir: Path) -> list[str]:
+def run_dir(args: argparse.Namespace, arm: str, fold: int) -> Path:
+    """Where the run of ``arm`` on ``fold`` lives: ``<work>/<arm>/fold<F>``."""
+    return args.work / arm / f"fold{fold}"
+
+
+def train_command(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[str]:
     """The ``effgrasp-train`` command line of one arm (its overrides) on one fold."""
     from effgrasp.train import trainer_max_time
 
@@ -42,7 +47,7 @@ def train_command(arm: list[str], fold: int, args: argparse.Namespace, run_dir: 
             "data.split=object", f"data.fold={fold}", f"model={args.model}", f"data.output_size={args.output_size}",
             f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time={trainer_max_time(args.budget_min)}",
             "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "trainer.enable_model_summary=false",
-            f"seed={args.seed}", f"paths.output_dir={run_dir}", *args.common, *arm]
+            f"seed={args.seed}", f"paths.output_dir={folder}", *args.common, *arm]
 
 
 def eval_command(checkpoint: str, overrides: list[str], args: argparse.Namespace, out: Path) -> list[str]:
@@ -60,14 +65,14 @@ class Step(NamedTuple):
     value: list[str] | str
 
 
-def job_script(arm: list[str], fold: int, args: argparse.Namespace, run_dir: Path) -> list[Step]:
+def job_script(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[Step]:
     """The steps of one job: the training run (unless finished), then its Jacquard evaluations (unless done)."""
     steps = []
-    if not (run_dir / "metrics.json").is_file():
-        shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run starts again: no run exceeds its budget
-        steps.append(Step("train", train_command(arm, fold, args, run_dir)))
+    if not (folder / "metrics.json").is_file():
+        shutil.rmtree(folder, ignore_errors=True)  # an interrupted run starts again: no run exceeds its budget
+        steps.append(Step("train", train_command(arm, fold, args, folder)))
     for name in jacquard_columns(args):
-        if not (run_dir / name / "metrics.json").is_file():
+        if not (folder / name / "metrics.json").is_file():
             steps.append(Step("eval", name))
     return steps
 
@@ -87,14 +92,14 @@ def run_jobs(args: argparse.Namespace) -> None:
     running: list[tuple[subprocess.Popen, Any, tuple[int, str], list[Step]]] = []
 
     def start(fold: int, name: str, commands: list[Step]) -> None:
-        run_dir = args.work / name / f"fold{fold}"
+        folder = run_dir(args, name, fold)
         step = commands.pop(0)
         command = step.value
         if step.kind == "eval":
-            checkpoint = json.loads((run_dir / "metrics.json").read_text())["checkpoint"]
-            command = eval_command(checkpoint, jacquard_columns(args)[step.value], args, run_dir / step.value)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        log = open(run_dir / "jobs.log", "a")  # noqa: SIM115 - closed when the process ends
+            checkpoint = json.loads((folder / "metrics.json").read_text())["checkpoint"]
+            command = eval_command(checkpoint, jacquard_columns(args)[step.value], args, folder / step.value)
+        folder.mkdir(parents=True, exist_ok=True)
+        log = open(folder / "jobs.log", "a")  # noqa: SIM115 - closed when the process ends
         log.write(" ".join(command) + "\n")
         log.flush()
         running.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log,
@@ -103,7 +108,7 @@ def run_jobs(args: argparse.Namespace) -> None:
     while pending or running:
         while pending and len(running) < args.parallel:
             fold, name = pending.pop(0)
-            commands = job_script(args.arms[name], fold, args, args.work / name / f"fold{fold}")
+            commands = job_script(args.arms[name], fold, args, run_dir(args, name, fold))
             if commands:
                 start(fold, name, commands)
         time.sleep(2)
@@ -120,11 +125,11 @@ def run_jobs(args: argparse.Namespace) -> None:
                 start(fold, name, commands)
 
 
-def epochs_run(run_dir: Path) -> int | None:
+def epochs_run(folder: Path) -> int | None:
     """Epochs the run trained (its ``last.ckpt``)."""
     import torch
 
-    last = run_dir / "checkpoints" / "last.ckpt"
+    last = folder / "checkpoints" / "last.ckpt"
     if not last.is_file():
         return None
     return int(torch.load(last, map_location="cpu", weights_only=True).get("epoch", -1)) + 1
@@ -136,15 +141,15 @@ def arm_record(name: str, args: argparse.Namespace) -> dict[str, Any]:
 
     folds, pooled = {}, {"test": [0, 0], **{key: [0, 0] for key in jacquard_columns(args)}}
     for fold in args.folds:
-        run_dir = args.work / name / f"fold{fold}"
-        metrics = json.loads((run_dir / "metrics.json").read_text())
+        folder = run_dir(args, name, fold)
+        metrics = json.loads((folder / "metrics.json").read_text())
         n = metrics["n"]
         record = {"val": [round(metrics["val"]["acc"] * n["val"]), n["val"]],
-                  "test": [round(metrics["test"]["acc"] * n["test"]), n["test"]], "epochs": epochs_run(run_dir),
+                  "test": [round(metrics["test"]["acc"] * n["test"]), n["test"]], "epochs": epochs_run(folder),
                   "selected": Path(metrics.get("checkpoint") or "").name}
         for key in jacquard_columns(args):
-            if (run_dir / key / PREDICTIONS_FILE).is_file():
-                rows = read_predictions(run_dir / key / PREDICTIONS_FILE)
+            if (folder / key / PREDICTIONS_FILE).is_file():
+                rows = read_predictions(folder / key / PREDICTIONS_FILE)
                 record[key] = [sum(int(bool(r["top1_correct"])) for r in rows), len(rows)]
         for key in pooled:
             if key in record:
@@ -157,10 +162,10 @@ def paired(a: str, b: str, args: argparse.Namespace) -> dict[str, Any]:
     """``A - B`` on the same images: each fold's test images, and the Jacquard views of each fold's checkpoint."""
     from effgrasp.compare import compare_runs
 
-    result = {"test": compare_runs([args.work / a / f"fold{f}" for f in args.folds],
-                                   [args.work / b / f"fold{f}" for f in args.folds])}
+    result = {"test": compare_runs([run_dir(args, a, f) for f in args.folds],
+                                   [run_dir(args, b, f) for f in args.folds])}
     for key in jacquard_columns(args):
-        runs = [[args.work / arm / f"fold{f}" / key for f in args.folds] for arm in (a, b)]
+        runs = [[run_dir(args, arm, f) / key for f in args.folds] for arm in (a, b)]
         if all((run / "predictions.csv").is_file() for side in runs for run in side):
             result[key] = compare_runs(*runs)
     return result

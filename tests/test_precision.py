@@ -73,6 +73,22 @@ def cpuinfo_has_bf16_matmul() -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def test_cpu_info_reads_the_first_processors_fields():
+    """``cpu_info`` / ``cpu_model`` (the benchmarks' and scene manifests' machine fields) give the first
+    ``model name`` and ``flags`` lines of /proc/cpuinfo, read here line by line as the oracle."""
+    try:
+        lines = open("/proc/cpuinfo").read().splitlines()
+    except OSError:
+        pytest.skip("no /proc/cpuinfo on this machine")
+    first = {name: next((line.split(":", 1)[1].strip() for line in lines if line.startswith(name)), None)
+             for name in ("model name", "flags", "cpu family")}
+    info = policy.cpu_info()
+    for name, value in first.items():
+        assert info.get(name) == value, name
+    if first["model name"]:
+        assert policy.cpu_model() == first["model name"]
+
+
 def cuda_has_bf16() -> bool:
     """The oracle of the GPU rule: a visible GPU of compute capability 8.0 or newer (Ampere on) has bf16."""
     return torch.cuda.is_available() and torch.cuda.get_device_capability(0) >= (8, 0)
