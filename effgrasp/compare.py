@@ -1,6 +1,6 @@
 """``effgrasp-compare``: two evaluations on the same images, compared image by image (paired).
 
-    effgrasp-compare A B [--names A_NAME B_NAME] [--out DIR] [--json]
+    effgrasp-compare A B [--names A_NAME B_NAME] [--out DIR] [--json] [--images]
     effgrasp-compare A1 A2 ... -- B1 B2 ...        # several seeds / folds: Ai is paired with Bi, then pooled
 
 ``A`` and ``B`` are eval (or training) run folders holding a ``predictions.csv`` (`effgrasp.predictions`), or
@@ -16,7 +16,9 @@ For each pair and for the pool of all pairs (their 2 × 2 tables summed):
   correction for their correlation; `paired_difference_interval`);
 - the **exact McNemar test**: the two-sided binomial test of the only-A count among the discordant images at
   probability ½ (`mcnemar_exact`), i.e. the chance, were A and B equally good, of a split of the discordant
-  images at least this uneven.
+  images at least this uneven;
+- with ``--images``, the discordant images by name: those only A gets right and those only B does
+  (`discordant_images`), to look at what each side sees that the other misses.
 
 Pooling sums the tables, so it treats every (image, pair) as one unit. Over folds (disjoint images) that is
 exact; over seeds on the same test images an image counts once per seed, and an image that one setting finds
@@ -32,6 +34,7 @@ import argparse
 import glob
 import json
 import math
+import os
 import statistics
 import sys
 from collections.abc import Mapping, Sequence
@@ -162,9 +165,9 @@ def summarize(table: Mapping[str, int]) -> dict[str, Any]:
             "p_value": mcnemar_exact(int(table["only_a"]), int(table["only_b"]))}
 
 
-def aligned_decisions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapping[str, Any]],
-                      name_a: str = "A", name_b: str = "B") -> tuple[list[int], list[int]]:
-    """The top-1 decisions of two prediction files on the same images, matched by ``path`` (sorted by it).
+def decisions_by_path(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapping[str, Any]],
+                      name_a: str = "A", name_b: str = "B") -> tuple[list[str], list[int], list[int]]:
+    """The images two prediction files share, sorted by ``path``, with each file's top-1 decision (0 / 1) on them.
 
     Raises `InputError` (one line) naming the first image, in path order, that one file has and the other has
     not, or an image that a file holds twice."""
@@ -183,7 +186,24 @@ def aligned_decisions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapp
         raise InputError(f"not the same images: {first} is in {holder} but not in {other} ({len(tables[0])} "
                          f"against {len(tables[1])} images, {len(only)} not in both)")
     paths = sorted(tables[0])
-    return [tables[0][p] for p in paths], [tables[1][p] for p in paths]
+    return paths, [tables[0][p] for p in paths], [tables[1][p] for p in paths]
+
+
+def aligned_decisions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapping[str, Any]],
+                      name_a: str = "A", name_b: str = "B") -> tuple[list[int], list[int]]:
+    """The top-1 decisions of two prediction files on the same images, matched by ``path`` (sorted by it); the
+    errors of `decisions_by_path`."""
+    _, a, b = decisions_by_path(rows_a, rows_b, name_a, name_b)
+    return a, b
+
+
+def discordant_images(paths: Sequence[str], a_correct: Sequence[bool | int],
+                      b_correct: Sequence[bool | int]) -> dict[str, list[str]]:
+    """``{"only_a": [...], "only_b": [...]}``: the images (``paths``, in their order) that only A, or only B, gets
+    right: the two off-diagonal cells of `paired_table`, by name."""
+    only_a = [p for p, a, b in zip(paths, a_correct, b_correct, strict=True) if a and not b]
+    only_b = [p for p, a, b in zip(paths, a_correct, b_correct, strict=True) if b and not a]
+    return {"only_a": only_a, "only_b": only_b}
 
 
 def compare_predictions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapping[str, Any]],
@@ -192,18 +212,23 @@ def compare_predictions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Ma
     return summarize(paired_table(*aligned_decisions(rows_a, rows_b, name_a, name_b)))
 
 
-def compare_runs(runs_a: Sequence[Path | str], runs_b: Sequence[Path | str]) -> dict[str, Any]:
+def compare_runs(runs_a: Sequence[Path | str], runs_b: Sequence[Path | str], images: bool = False) -> dict[str, Any]:
     """Pair ``runs_a[i]`` with ``runs_b[i]`` (run folders or predictions files); every pair's summary and the
-    pooled one: ``{"pairs": [{"a", "b", ...summarize}], "pooled": summarize}``."""
+    pooled one: ``{"pairs": [{"a", "b", ...summarize}], "pooled": summarize}``. With ``images`` each pair also
+    holds ``"only_a_images"`` and ``"only_b_images"``: the paths of its discordant images (`discordant_images`)."""
     if len(runs_a) != len(runs_b) or not runs_a:
         raise InputError(f"pair each A with one B: got {len(runs_a)} A run(s) and {len(runs_b)} B run(s)")
     pairs, tables = [], []
     for a, b in zip(runs_a, runs_b, strict=True):
         file_a, file_b = predictions_file(a), predictions_file(b)
-        table = paired_table(*aligned_decisions(read_predictions(file_a), read_predictions(file_b),
-                                                str(file_a), str(file_b)))
+        paths, a_correct, b_correct = decisions_by_path(read_predictions(file_a), read_predictions(file_b),
+                                                        str(file_a), str(file_b))
+        table = paired_table(a_correct, b_correct)
         tables.append(table)
         pairs.append({"a": str(file_a), "b": str(file_b), **summarize(table)})
+        if images:
+            found = discordant_images(paths, a_correct, b_correct)
+            pairs[-1].update(only_a_images=found["only_a"], only_b_images=found["only_b"])
     return {"pairs": pairs, "pooled": summarize(pool_tables(tables))}
 
 
@@ -254,7 +279,25 @@ def markdown(result: Mapping[str, Any], names: tuple[str, str] = ("A", "B")) -> 
     if len(rows) > 1:
         lines.append("- Pooled: the pairs' tables summed, each (image, pair) one unit (exact over disjoint folds; "
                      "over seeds on the same images somewhat too confident).")
+    if any("only_a_images" in p for p in result["pairs"]):
+        lines += ["", "## The images only one side gets right", ""]
+        lines += [line for (label, _), pair in zip(rows, result["pairs"], strict=False)
+                  for line in discordant_lines(pair, (a, b), label if len(rows) > 1 else "")]
     return "\n".join(lines) + "\n"
+
+
+def discordant_lines(pair: Mapping[str, Any], names: tuple[str, str] = ("A", "B"), label: str = "") -> list[str]:
+    """Markdown bullets of a pair's ``only_a_images`` / ``only_b_images`` (``-`` for none), each path less the
+    folders all of them share, e.g. ``"- only A (2): x2.png, y3.png"``; ``label`` (a pair's name) goes first."""
+    listed = [*pair["only_a_images"], *pair["only_b_images"]]
+    shared = os.path.commonpath([str(Path(p).parent) for p in listed]) if listed else ""
+
+    def short(path: str) -> str:
+        return os.path.relpath(path, shared) if shared else path
+
+    prefix = f"{label}: " if label else ""
+    return [f"- {prefix}only {name} ({len(pair[key])}): " + (", ".join(short(p) for p in pair[key]) or "-")
+            for name, key in zip(names, ("only_a_images", "only_b_images"), strict=True)]
 
 
 def expand(arguments: Sequence[str]) -> list[str]:
@@ -274,6 +317,8 @@ def _parser(positional: str, help_text: str) -> argparse.ArgumentParser:
                         help="labels of the two sides in the table (default: A B)")
     parser.add_argument("--out", type=Path, default=None, help="write compare.md and compare.json here")
     parser.add_argument("--json", action="store_true", default=None, help="print the JSON record, not Markdown")
+    parser.add_argument("--images", action="store_true", default=None,
+                        help="also name the images only A and only B get right, per pair")
     return parser
 
 
@@ -292,19 +337,19 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         args.a, args.b = [args.runs[0]], [args.runs[1]]
     else:
         more = _parser("b_runs", "the B runs").parse_args(right)
-        for key in ("names", "out", "json"):
+        for key in ("names", "out", "json", "images"):
             if getattr(more, key) is not None:
                 setattr(args, key, getattr(more, key))
         args.a, args.b = expand(args.runs), expand(more.b_runs)
     args.names = tuple(args.names or ("A", "B"))
-    args.json = bool(args.json)
+    args.json, args.images = bool(args.json), bool(args.images)
     return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        result = compare_runs(args.a, args.b)
+        result = compare_runs(args.a, args.b, images=args.images)
     except USER_ERRORS as err:
         print(f"effgrasp-compare: error: {err}", file=sys.stderr)
         return 2

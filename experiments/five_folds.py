@@ -16,7 +16,8 @@ Writes ``<work>/five_folds.{md,json}``: per arm the pooled test top-1 over the f
 a test image in exactly one fold) with its Wilson interval, the Jacquard figures pooled over the five checkpoints
 (5 x the views: the same scenes each time, so an interval over them is narrower than the scenes warrant), the
 epochs run, and for each ``--compare A:B`` the paired comparison on the same images (`effgrasp.compare`: the
-2 x 2 table pooled over the folds, the difference A - B with Newcombe's 95 % interval, the exact McNemar p).
+2 x 2 table pooled over the folds, the difference A - B with Newcombe's 95 % interval, the exact McNemar p) with
+each fold's test images that only A, or only B, gets right.
 """
 
 from __future__ import annotations
@@ -163,7 +164,7 @@ def paired(a: str, b: str, args: argparse.Namespace) -> dict[str, Any]:
     from effgrasp.compare import compare_runs
 
     result = {"test": compare_runs([run_dir(args, a, f) for f in args.folds],
-                                   [run_dir(args, b, f) for f in args.folds])}
+                                   [run_dir(args, b, f) for f in args.folds], images=True)}
     for key in jacquard_columns(args):
         runs = [[run_dir(args, arm, f) / key for f in args.folds] for arm in (a, b)]
         if all((run / "predictions.csv").is_file() for side in runs for run in side):
@@ -173,7 +174,7 @@ def paired(a: str, b: str, args: argparse.Namespace) -> dict[str, Any]:
 
 def markdown(records: dict[str, dict[str, Any]], comparisons: dict[str, dict[str, Any]],
              args: argparse.Namespace) -> str:
-    from effgrasp.compare import format_difference, format_p
+    from effgrasp.compare import discordant_lines, format_difference, format_p
     from effgrasp.metrics import rate_with_interval
 
     columns = ["test", *jacquard_columns(args)]
@@ -197,6 +198,10 @@ def markdown(records: dict[str, dict[str, Any]], comparisons: dict[str, dict[str
             pooled = value["pooled"]
             lines.append(f"| {key} ({pooled['n']}) | {pooled['both']} | {pooled['only_a']} | {pooled['only_b']} | "
                          f"{pooled['neither']} | {format_difference(pooled)} | {format_p(pooled['p_value'])} |")
+        names = label.split(" vs ")
+        lines += ["", "Test images only one arm gets right, per fold:", ""]
+        lines += [line for fold, pair in zip(args.folds, result["test"]["pairs"], strict=True)
+                  for line in discordant_lines(pair, (names[0], names[1]), f"fold {fold}")]
     return "\n".join(lines) + "\n"
 
 

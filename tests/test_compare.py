@@ -16,6 +16,7 @@ from scipy.stats import binomtest
 from effgrasp.compare import (
     aligned_decisions,
     compare_runs,
+    discordant_images,
     main,
     mcnemar_exact,
     paired_difference_interval,
@@ -159,3 +160,27 @@ def test_sample_size_gives_the_exact_tests_power(difference, discordance):
     detectable = mcnemar_detectable_difference(pairs, discordance)
     assert detectable == pytest.approx(difference, abs=2e-4)
     assert mcnemar_pairs_needed(detectable, discordance) <= pairs
+
+
+def test_images_option_names_the_discordant_images_of_each_pair(tmp_path, capsys):
+    """Fold 0: only A right on /d0/x2, only B on /d0/x3; fold 1: only A on /d1/y2 and /d1/y3, none only B. The
+    lists are the 2 × 2 table's off-diagonal cells by name, worked out here by hand."""
+    write_run(tmp_path / "fold0" / "a", {"/d0/x1": 1, "/d0/x2": 1, "/d0/x3": 0, "/d0/x4": 0})
+    write_run(tmp_path / "fold0" / "b", {"/d0/x4": 0, "/d0/x3": 1, "/d0/x2": 0, "/d0/x1": 1})
+    write_run(tmp_path / "fold1" / "a", {"/d1/y1": 1, "/d1/y2": 1, "/d1/y3": 1, "/d1/y4": 0})
+    write_run(tmp_path / "fold1" / "b", {"/d1/y1": 1, "/d1/y2": 0, "/d1/y3": 0, "/d1/y4": 0})
+    result = compare_runs([tmp_path / "fold0" / "a", tmp_path / "fold1" / "a"],
+                          [tmp_path / "fold0" / "b", tmp_path / "fold1" / "b"], images=True)
+    assert [(p["only_a_images"], p["only_b_images"]) for p in result["pairs"]] == [
+        (["/d0/x2"], ["/d0/x3"]), (["/d1/y2", "/d1/y3"], [])]
+    assert [len(p["only_a_images"]) for p in result["pairs"]] == [p["only_a"] for p in result["pairs"]]
+    assert "only_a_images" not in compare_runs([tmp_path / "fold0" / "a"], [tmp_path / "fold0" / "b"])["pairs"][0]
+
+    assert main([str(tmp_path / "*" / "a"), "--", str(tmp_path / "*" / "b"), "--images", "--names", "ft", "sc"]) == 0
+    text = capsys.readouterr().out
+    assert "## The images only one side gets right" in text
+    assert "- `fold0/a` vs `fold0/b`: only ft (1): x2" in text and "- `fold0/a` vs `fold0/b`: only sc (1): x3" in text
+    assert "- `fold1/a` vs `fold1/b`: only ft (2): y2, y3" in text and "only sc (0): -" in text
+    assert main([str(tmp_path / "fold0" / "a"), str(tmp_path / "fold0" / "b")]) == 0
+    assert "only one side" not in capsys.readouterr().out
+    assert discordant_images(["p", "q", "r"], [1, 0, 0], [0, 1, 0]) == {"only_a": ["p"], "only_b": ["q"]}

@@ -4,10 +4,12 @@ Jacquard-format views, and the report pools them and pairs them on the same imag
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from effgrasp.compare import compare_runs
+from effgrasp.predictions import read_predictions
 from experiments import five_folds
 
 
@@ -44,5 +46,13 @@ def test_two_arms_of_a_fold_are_trained_evaluated_and_paired(synthetic_root, tmp
     assert payload["comparisons"]["rgbd vs d"]["jacquard_perfect"]["pooled"]["n"] == 6
     text = (work / "five_folds.md").read_text()
     assert "**rgbd vs d**" in text and "jacquard_perfect" in text
+    rows = {arm: {r["path"]: int(r["top1_correct"]) for r in read_predictions(work / arm / "fold0" / "predictions.csv")}
+            for arm in ("d", "rgbd")}  # the discordant test images, from the two prediction files directly
+    only = {side: sorted(Path(p).name for p in rows["rgbd"] if rows[side][p] and not rows[other][p])
+            for side, other in (("rgbd", "d"), ("d", "rgbd"))}
+    pair = payload["comparisons"]["rgbd vs d"]["test"]["pairs"][0]
+    assert sorted(Path(p).name for p in pair["only_a_images"]) == only["rgbd"]
+    assert sorted(Path(p).name for p in pair["only_b_images"]) == only["d"]
+    assert f"- fold 0: only rgbd ({len(only['rgbd'])}): " in text and f"- fold 0: only d ({len(only['d'])}): " in text
     again = five_folds.main([*argv, "--report-only"])  # finished runs are reused, not run again
     assert again["arms"] == payload["arms"]
