@@ -264,7 +264,8 @@ def markdown(result: Mapping[str, Any], names: tuple[str, str] = ("A", "B")) -> 
     lines = [f"# Paired comparison: {a} against {b}", "", header, "|" + "---|" * 10]
     labels_a = short_names([p["a"] for p in result["pairs"]])
     labels_b = short_names([p["b"] for p in result["pairs"]])
-    rows = [(f"`{la}` vs `{lb}`", p) for la, lb, p in zip(labels_a, labels_b, result["pairs"], strict=True)]
+    pair_labels = [f"`{la}` vs `{lb}`" for la, lb in zip(labels_a, labels_b, strict=True)]
+    rows = list(zip(pair_labels, result["pairs"], strict=True))
     if len(rows) > 1:
         rows.append((f"**pooled ({len(rows)} pairs)**", result["pooled"]))
     for label, s in rows:
@@ -281,8 +282,9 @@ def markdown(result: Mapping[str, Any], names: tuple[str, str] = ("A", "B")) -> 
                      "over seeds on the same images somewhat too confident).")
     if any("only_a_images" in p for p in result["pairs"]):
         lines += ["", "## The images only one side gets right", ""]
-        lines += [line for (label, _), pair in zip(rows, result["pairs"], strict=False)
-                  for line in discordant_lines(pair, (a, b), label if len(rows) > 1 else "")]
+        several = len(pair_labels) > 1
+        lines += [line for label, pair in zip(pair_labels, result["pairs"], strict=True)
+                  for line in discordant_lines(pair, (a, b), label if several else "")]
     return "\n".join(lines) + "\n"
 
 

@@ -172,8 +172,10 @@ def paired(a: str, b: str, args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
-def markdown(records: dict[str, dict[str, Any]], comparisons: dict[str, dict[str, Any]],
+def markdown(records: dict[str, dict[str, Any]], comparisons: dict[tuple[str, str], dict[str, Any]],
              args: argparse.Namespace) -> str:
+    """The report: one row per arm (pooled figures, per-fold val · test), then each comparison, keyed by its
+    two arm names ``(A, B)``, as a paired table per image set and the test images only one arm gets right."""
     from effgrasp.compare import discordant_lines, format_difference, format_p
     from effgrasp.metrics import rate_with_interval
 
@@ -191,28 +193,24 @@ def markdown(records: dict[str, dict[str, Any]], comparisons: dict[str, dict[str
     if args.jacquard:
         lines += ["", "Jacquard columns: every view of each fold's checkpoint (one checkpoint a fold, the same scenes "
                   "each time)."]
-    for label, result in comparisons.items():
-        lines += ["", f"**{label}** (paired, same images):", "", "| images | both right | only A | only B | both "
+    for names, result in comparisons.items():
+        lines += ["", f"**{names[0]} vs {names[1]}** (paired, same images):", "", "| images | both right | only A | only B | both "
                   "wrong | A - B | exact McNemar |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for key, value in result.items():
             pooled = value["pooled"]
             lines.append(f"| {key} ({pooled['n']}) | {pooled['both']} | {pooled['only_a']} | {pooled['only_b']} | "
                          f"{pooled['neither']} | {format_difference(pooled)} | {format_p(pooled['p_value'])} |")
-        names = label.split(" vs ")
         lines += ["", "Test images only one arm gets right, per fold:", ""]
         lines += [line for fold, pair in zip(args.folds, result["test"]["pairs"], strict=True)
-                  for line in discordant_lines(pair, (names[0], names[1]), f"fold {fold}")]
+                  for line in discordant_lines(pair, names, f"fold {fold}")]
     return "\n".join(lines) + "\n"
 
 
 def report(args: argparse.Namespace) -> dict[str, Any]:
     records = {name: arm_record(name, args) for name in args.arms}
-    comparisons = {}
-    for pair in args.compare:
-        a, b = pair.split(":")
-        comparisons[f"{a} vs {b}"] = paired(a, b, args)
+    comparisons = {(a, b): paired(a, b, args) for a, b in (pair.split(":") for pair in args.compare)}
     text = markdown(records, comparisons, args)
-    payload = {"arms": records, "comparisons": comparisons,
+    payload = {"arms": records, "comparisons": {f"{a} vs {b}": value for (a, b), value in comparisons.items()},
                "settings": {k: (v if isinstance(v, (list, dict, int, float)) else str(v)) for k, v in vars(args).items()}}
     (args.work / "five_folds.md").write_text(text)
     (args.work / "five_folds.json").write_text(json.dumps(payload, indent=1, default=str))

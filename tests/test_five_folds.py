@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from effgrasp.compare import compare_runs
+from effgrasp.compare import compare_runs, paired_table, summarize
 from effgrasp.predictions import read_predictions
 from experiments import five_folds
 
@@ -56,3 +56,17 @@ def test_two_arms_of_a_fold_are_trained_evaluated_and_paired(synthetic_root, tmp
     assert f"- fold 0: only rgbd ({len(only['rgbd'])}): " in text and f"- fold 0: only d ({len(only['d'])}): " in text
     again = five_folds.main([*argv, "--report-only"])  # finished runs are reused, not run again
     assert again["arms"] == payload["arms"]
+
+
+def test_report_names_each_comparisons_arms_without_parsing_a_label(tmp_path):
+    """An arm whose name holds " vs " still labels its own lists: the comparison carries its two names."""
+    args = five_folds.parse_args(["--root", str(tmp_path), "--folds", "0", "--arm", "rgbd vs x", "data.modality=rgbd",
+                                  "--arm", "d", "data.modality=d", "--compare", "rgbd vs x:d"])
+    record = {"folds": {0: {"val": [1, 2], "test": [1, 2], "epochs": 3}},
+              "pooled": {"test": [1, 2]}}
+    summary = summarize(paired_table([1, 0], [0, 1]))
+    pair = {**summary, "only_a_images": ["/f/a.png"], "only_b_images": ["/f/b.png"]}
+    comparisons = {("rgbd vs x", "d"): {"test": {"pairs": [pair], "pooled": summary}}}
+    text = five_folds.markdown({"rgbd vs x": record, "d": record}, comparisons, args)
+    assert "**rgbd vs x vs d** (paired, same images):" in text
+    assert "- fold 0: only rgbd vs x (1): a.png" in text and "- fold 0: only d (1): b.png" in text
