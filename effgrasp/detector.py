@@ -2,7 +2,7 @@
 
     from effgrasp.detector import GraspDetector
 
-    detector = GraspDetector.from_checkpoint("weights/effgrasp_lite-d-cornell.ckpt")  # or effgrasp_lite-d.ckpt
+    detector = GraspDetector.from_checkpoint("weights/effgrasp_lite-rgbd-cornell.ckpt")  # or effgrasp_lite-d.ckpt (depth only)
     grasps = detector.detect(rgb=rgb, depth=depth_mm, depth_scale=0.001,
                              intrinsics={"fx": 615.0, "fy": 615.0, "cx": 319.5, "cy": 239.5})
     best = grasps[0]   # best.position_m (x, y, z) metres, best.yaw radians, best.opening_m metres

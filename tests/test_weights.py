@@ -30,10 +30,10 @@ def test_at_most_two_small_files_each_in_the_card():
 
 # For each shipped file, a real shared image on which its model card reports a correct top-1 grasp (the
 # card's tables: effgrasp_lite-d.ckpt 20/50 zero-shot on the shared Cornell images, pcd0100 among them;
-# effgrasp_lite-d-cornell.ckpt 3/3 on its held-out Cornell object, pcd0126-0128: pcd0127 among them).
+# effgrasp_lite-rgbd-cornell.ckpt 3/3 on its held-out Cornell object, pcd0126-0128: pcd0127 among them).
 CARD_IMAGES = {
     "effgrasp_lite-d.ckpt": ("cornell", "cornell/01/pcd0100"),
-    "effgrasp_lite-d-cornell.ckpt": ("cornell", "cornell/01/pcd0127"),
+    "effgrasp_lite-rgbd-cornell.ckpt": ("cornell", "cornell/01/pcd0127"),
 }
 
 
