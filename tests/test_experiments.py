@@ -10,10 +10,10 @@ from pathlib import Path
 
 import matplotlib.image
 import pytest
-from compose import CONF_DIR
+from compose import CONF_DIR, compose_config
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import effgrasp.config  # noqa: F401  (registers the ``channels`` resolver)
 from effgrasp.models.blocks import count_parameters
@@ -30,7 +30,7 @@ TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "trainer
 # `launcher=X` once conf/train.yaml lists `- launcher: null` in its defaults; `+launcher=X` before that.
 LAUNCHER_KEY = "launcher" if "- launcher:" in (CONF_DIR / "train.yaml").read_text() else "+launcher"
 SWEEP_SIZES = {"cornell_iw": 3 * 5, "cornell_ow": 3 * 5, "jacquard": 3, "ablation": 4 * 3,
-               "scale_factor": 5 * 2 * 5, "model_size": 3}
+               "scale_factor": 5 * 2 * 5, "model_size": 3, "cornell_finetune": 5}
 
 
 def compose_with_hydra(overrides: list[str]) -> DictConfig:
@@ -79,7 +79,7 @@ def test_every_swept_setting_instantiates(experiment):
             assert encoder.T == int(values["representation.T"]) and encoder.sigma == values["representation.sigma"]
             assert cfg.data.split == "object"
         if experiment.startswith("cornell") or experiment == "jacquard":
-            assert cfg.model.in_channels == {"d": 1, "rgb": 3, "rgbd": 4}[values["data.modality"]]
+            assert cfg.model.in_channels == {"d": 1, "rgb": 3, "rgbd": 4}[values.get("data.modality", cfg.data.modality)]
         if experiment == "cornell_iw":
             assert cfg.data.split == "image"
         if experiment == "cornell_ow":
@@ -438,3 +438,23 @@ def test_real_figures_report_the_jacquard_depths_apart_and_count_each_scene_once
 def test_docs_do_not_pool_the_jacquard_depths_as_more_real_views(path):
     """50 Cornell images + 23 Jacquard scenes read with two depth files are 73 real images, not "96 views"."""
     assert not re.search(r"\b96 (?:shared )?real views\b|all 96 real\b", path.read_text()), path
+
+
+def test_cornell_finetune_is_the_five_fold_arm_it_was_measured_as(tmp_path):
+    """``experiment=cornell_finetune`` composes to the run that ``experiments.five_folds`` made of the measured
+    ``rgbd_adapt`` arm (docs/results/rgbd-vs-depth.md), fold by fold: same data, model, trainer, start and seed."""
+    from experiments import five_folds
+
+    start = "./weights/effgrasp_lite-d.ckpt"  # what ${paths.root_dir}/weights/... resolves to from the checkout
+    args = five_folds.parse_args(["--root", str(tmp_path), "--common", "data.depth_norm=table", "--arm", "rgbd_adapt",
+                                  "data.modality=rgbd", f"init_from={start}", "init_input=adapt"])
+    assert Path(start).is_file() or (CONF_DIR.parent / start).is_file()
+    for fold in (0, 4):
+        command = five_folds.train_command(args.arms["rgbd_adapt"], fold, args, tmp_path / "run")
+        measured = compose_config("train", [o for o in command[3:] if not o.startswith(
+            ("paths.output_dir=", "trainer.enable_", "~callbacks."))], tmp_path / "out")
+        preset = compose_config("train", ["experiment=cornell_finetune", f"data.root={tmp_path}", f"data.fold={fold}"],
+                                tmp_path / "out")
+        measured, preset = (OmegaConf.to_container(c, resolve=True) for c in (measured, preset))
+        for key in ("data", "model", "representation", "module", "trainer", "init_from", "init_input", "seed"):
+            assert preset[key] == measured[key], (fold, key)
