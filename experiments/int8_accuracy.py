@@ -49,9 +49,10 @@ SAME_ANGLE_DEG = 15.0
 TOP_K = 5
 
 
-def eval_items(checkpoint: Path, overrides: list[str]) -> list[dict[str, Any]]:
-    """Every sample of one dataset as ``effgrasp-eval ckpt_path=checkpoint split=all <overrides>`` reads it
-    (`effgrasp.eval.data_config_for`, the datamodule's ``all`` part): ``image`` (C, S, S), ``polygons``, ``path``."""
+def eval_dataset(checkpoint: Path, overrides: list[str]) -> tuple[Any, list[int]]:
+    """``(dataset, indices)``: one dataset as ``effgrasp-eval ckpt_path=checkpoint split=all <overrides>`` reads it
+    (`effgrasp.eval.data_config_for`: the checkpoint's input settings, the eval crop; the datamodule's ``all``
+    part); ``dataset[i]`` is the network's item, ``dataset.eval_sample(i)`` the crop it was made from."""
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
@@ -64,8 +65,21 @@ def eval_items(checkpoint: Path, overrides: list[str]) -> list[dict[str, Any]]:
     datamodule = instantiate(data_config_for(cfg.data, info.get("data", {}), "all"),
                              representation=instantiate(info["representation"]))
     datamodule.setup("test")
-    dataset = datamodule.loader("all").dataset
-    return [dataset[index] for index in datamodule.indices["all"]]
+    return datamodule.loader("all").dataset, list(datamodule.indices["all"])
+
+
+def eval_items(checkpoint: Path, overrides: list[str]) -> list[dict[str, Any]]:
+    """Every sample of one dataset as ``effgrasp-eval`` reads it (`eval_dataset`): ``image`` (C, S, S),
+    ``polygons``, ``path``."""
+    dataset, indices = eval_dataset(checkpoint, overrides)
+    return [dataset[index] for index in indices]
+
+
+def metric_settings(info: dict[str, Any]) -> dict[str, float]:
+    """The rectangle metric's thresholds of a checkpoint's run (``angle_threshold_deg``, ``iou_threshold``)."""
+    module = info.get("module", {})
+    return {key: float(module.get(key, default))
+            for key, default in (("angle_threshold_deg", 30.0), ("iou_threshold", 0.25))}
 
 
 def same_grasp(a: list[float], b: list[float]) -> bool:
@@ -147,8 +161,7 @@ def measure(checkpoint: Path, sets: dict[str, list[str]], runtimes: list[str], v
 
     net, sessions, info = networks(checkpoint, runtimes, views, keep_fp32)
     settings = decode_settings(info.get("module", {}))
-    metric = {key: float(info.get("module", {}).get(key, default))
-              for key, default in (("angle_threshold_deg", 30.0), ("iou_threshold", 0.25))}
+    metric = metric_settings(info)
 
     def eager(image: np.ndarray) -> dict[str, torch.Tensor]:
         with torch.no_grad():
