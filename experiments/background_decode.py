@@ -32,8 +32,8 @@ import torch
 
 from effgrasp.metrics import rate_with_interval
 from experiments.int8_accuracy import eval_dataset, metric_settings
+from experiments.real_figures import add_dataset_arguments, write_tables
 from experiments.real_figures import datasets as real_datasets
-from experiments.real_figures import write_tables
 
 
 def background_of(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,9 +155,7 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoints", type=Path, nargs="+")
-    parser.add_argument("--cornell", type=Path, help="Cornell root (data.root)")
-    parser.add_argument("--jacquard", type=Path, help="Jacquard root (data.root)")
-    parser.add_argument("--synthetic", type=Path, help="a folder of synthetic scenes (stereo depth)")
+    add_dataset_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("outputs/background_decode"))
     return parser.parse_args(argv)
 

@@ -40,8 +40,8 @@ import numpy as np
 import torch
 
 from effgrasp.metrics import rate_with_interval, wilson_interval
+from experiments.real_figures import add_dataset_arguments, write_tables
 from experiments.real_figures import datasets as real_datasets
-from experiments.real_figures import write_tables
 
 SYNTHETIC_SEED = 4_242
 SAME_CENTRE_PX = 5.0
@@ -208,9 +208,7 @@ def markdown(results: dict[str, Any]) -> str:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("--cornell", type=Path, help="Cornell root (data.root)")
-    parser.add_argument("--jacquard", type=Path, help="Jacquard root (data.root)")
-    parser.add_argument("--synthetic", type=Path, help="a folder of synthetic test scenes (default: generated)")
+    add_dataset_arguments(parser, "a folder of synthetic test scenes (default: generated)")
     parser.add_argument("--synthetic-scenes", type=int, default=200, help="how many to generate without --synthetic")
     parser.add_argument("--runtimes", default="onnxruntime,openvino", help="comma-separated int8 runtimes")
     parser.add_argument("--views", default=None, help="comma-separated calibration views "

@@ -88,12 +88,18 @@ def markdown(results: dict[str, dict[str, dict[str, Any]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def add_dataset_arguments(parser: argparse.ArgumentParser,
+                          synthetic_help: str = "a folder of synthetic scenes (stereo depth)") -> None:
+    """``--cornell``, ``--jacquard`` and ``--synthetic``: the roots `datasets` reads (each optional)."""
+    parser.add_argument("--cornell", type=Path, help="Cornell root (data.root)")
+    parser.add_argument("--jacquard", type=Path, help="Jacquard root (data.root)")
+    parser.add_argument("--synthetic", type=Path, help=synthetic_help)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoints", type=Path, nargs="+")
-    parser.add_argument("--cornell", type=Path, help="Cornell root (data.root)")
-    parser.add_argument("--jacquard", type=Path, help="Jacquard root (data.root)")
-    parser.add_argument("--synthetic", type=Path, help="a folder of synthetic scenes")
+    add_dataset_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("outputs/real_figures"))
     parser.add_argument("--precision", default="32-true", help="Lightning precision of the evaluations")
     return parser.parse_args(argv)
