@@ -160,6 +160,28 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     return metrics
 
 
+def evaluate_all(checkpoint: Path, overrides: list[str], out: Path, precision: str = "32-true") -> dict[str, Any]:
+    """Top-1 / top-k of ``checkpoint`` on every sample of one dataset (``effgrasp-eval split=all <overrides>``,
+    written under ``out``): ``{"n", "correct", "acc", "ci95", "correct_topk", "acc_topk"}``, Wilson intervals.
+
+    ``precision``: the Lightning precision of the evaluation (fp32 by default, so that a figure does not depend
+    on whether the host has bf16 units: bf16 autocast moved 2 of 23 Jacquard images on one checkpoint)."""
+    from hydra import compose, initialize_config_dir
+
+    from effgrasp.metrics import wilson_interval
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=[f"ckpt_path={checkpoint}", "split=all", *overrides,
+                                                     f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
+                                                     f"trainer.precision={precision}"])
+    metrics = evaluate(cfg)
+    n = int(metrics["n"]["all"])
+    correct = int(round(metrics["all"]["acc"] * n))
+    correct_topk = int(round(metrics["all"]["acc_topk"] * n))
+    return {"n": n, "correct": correct, "acc": correct / n, "ci95": wilson_interval(correct, n),
+            "correct_topk": correct_topk, "acc_topk": correct_topk / n}
+
+
 @hydra.main(config_path=CONF_DIR, config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     torch.set_grad_enabled(False)

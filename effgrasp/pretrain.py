@@ -16,6 +16,12 @@
    objects' scenes, evaluated once.  With ``--anneal-min M`` a second run (``<run>-anneal``) starts from that
    checkpoint (``init_from``) and trains ``M`` minutes more at ``--anneal-lr`` (1e-4), selecting on val again:
    the shipped file's recipe (the constant 1e-3 of the first run leaves val swinging between epochs).
+   With ``--select-root DIR`` the checkpoints are chosen on **real views** instead (issue 32: the synthetic val
+   moves independently of real images): every epoch's checkpoint is kept, each is scored with ``effgrasp-eval
+   split=all`` on the labelled views of ``DIR`` (``data=--select-data``, each depth file of ``--select-depths``,
+   fp32), and the one with the most right top-1 grasps over them is the choice (ties: the later epoch) — of the
+   first run (the anneal's start) and of the anneal (the file).  ``<run>/real_selection.json`` records every
+   checkpoint's counts; the card names the set, so that its figures on those views are no longer zero-shot.
 3. Writes ``<out>/<model>-<modality>.ckpt`` (the selected checkpoint's ``net.*`` weights as ``--weights-dtype``
    plus the run description: what `effgrasp.config.load_checkpoint`, ``effgrasp-eval`` / ``effgrasp-predict
    ckpt_path=`` and ``effgrasp-train init_from=`` read) and the model card ``<out>/README.md`` filled from each
@@ -56,7 +62,8 @@ def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path, budg
         "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
         f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
         f"++trainer.max_time={trainer_max_time(budget_min)}",
-        f"seed={seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}", *args.train_override,
+        f"seed={seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}",
+        *(["callbacks.model_checkpoint.save_top_k=-1"] if args.select_root else []), *args.train_override,
     ]
 
 
@@ -121,6 +128,25 @@ def use_lines(out: Path, runs: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def selection_lines(runs: list[dict[str, Any]]) -> list[str]:
+    """The card's lines on the files chosen on real views (``--select-root``): the views, each candidate
+    checkpoint's pooled count, the choice; none for files chosen on val."""
+    lines = []
+    for run in runs:
+        real = run.get("real_selection")
+        if not real:
+            continue
+        views = real["views"]
+        counts = ", ".join(f"epoch {row['epoch']} {row['pooled'][0]}/{row['pooled'][1]}" for row in real["checkpoints"])
+        chosen = next(row for row in real["checkpoints"] if row["path"] == real["chosen"])
+        lines.append(f"- `{run['file']}` was chosen on **real views**, not on val: `data={views['data']}` at "
+                     f"`{views['root']}`, depth files {', '.join(views['depths'])}, top-1 right summed over them: "
+                     f"{counts}; chosen epoch {chosen['epoch']} ({chosen['pooled'][0]}/{chosen['pooled'][1]}). Its "
+                     "figures on those views are selection figures, not zero-shot ones; the val / test columns "
+                     "above are the val-chosen checkpoint's (the run's metrics.json).")
+    return lines
+
+
 def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_s: float, command: str,
                ranges: Randomization | None = None) -> str:
     """The Markdown model card (``<out>/README.md``, between :data:`CARD_BEGIN` and :data:`CARD_END`) from the
@@ -136,7 +162,9 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
                     f"{_percent(metrics.get('test', {}).get('acc_topk'))} |")
     n = runs[0]["metrics"]["n"] if runs else {}
     anneal = (f", then {args.anneal_min:g} min at learning rate {args.anneal_lr:g} from the selected checkpoint "
-              "(a second run, `<model>-<modality>-anneal`, whose own val choice is the file)" if args.anneal_min > 0 else "")
+              f"(a second run, `<model>-<modality>-anneal`, whose own {'real-view' if args.select_root else 'val'} choice is "
+              "the file)" if args.anneal_min > 0 else "")
+    chosen_on = "**real views** (below)" if args.select_root else "**val**"
     out = Path(args.out)
     first = out / runs[0]["file"] if runs else out / f"{args.model}-{args.modalities[0]}.ckpt"
     return f"""# Pretrained weights
@@ -155,11 +183,11 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
 
 ## Budget and figures
 At most {args.budget_min:g} min of training per file on this machine's CPU at the default precision
-(`effgrasp/precision.py`), batch {args.batch_size}{anneal}; checkpoint chosen on **val**, **test** evaluated once
+(`effgrasp/precision.py`), batch {args.batch_size}{anneal}; checkpoint chosen on {chosen_on}, **test** evaluated once
 on the unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
 
 {chr(10).join(rows)}
-
+{chr(10) + chr(10).join(selection_lines(runs)) + chr(10) if selection_lines(runs) else ""}
 Real-camera figures (zero-shot on Cornell / Jacquard, fine-tuned vs from scratch) are not produced by
 `make pretrain`; they belong here with their split and budget when measured.
 
@@ -216,6 +244,12 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", default="outputs/pretrain/weights",
                         help="where the checkpoints and the model card go (copy a file to weights/ to ship it)")
     parser.add_argument("--weights-dtype", default="bfloat16", choices=["bfloat16", "float32"])
+    parser.add_argument("--select-root", default=None,
+                        help="choose each run's checkpoint on the labelled views of this folder (e.g. "
+                             "../shared/data/jacquard) instead of the synthetic val; every epoch's checkpoint is kept")
+    parser.add_argument("--select-data", default="jacquard", help="the data config that reads --select-root")
+    parser.add_argument("--select-depths", nargs="+", default=["perfect", "stereo"],
+                        help="the depth files of --select-root scored (data.dataset.depth), pooled")
     parser.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
                         help="extra effgrasp-train override (repeatable), e.g. trainer=gpu")
     return parser.parse_args(argv)
@@ -242,11 +276,15 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
     runs = []
     for modality, run_dir, overrides in planned:
         train_or_reuse(run_dir, overrides)
+        if args.select_root:
+            select_on_views(run_dir, args)
         if args.anneal_min > 0:  # a second, low-learning-rate run from the first one's selected checkpoint
             start = selected_checkpoint(run_dir)
             run_dir = run_dir.with_name(f"{run_dir.name}-anneal")
             overrides = anneal_overrides(args, modality, run_dir, start)
             train_or_reuse(run_dir, overrides)
+            if args.select_root:
+                select_on_views(run_dir, args)
         runs.append(finished_run(args, modality, run_dir, out, command, overrides))
     write_card_block(out / "README.md", model_card(args, runs, generation_s, command, ranges))
     write_json(Path(args.runs_dir) / "pretrain.json", {"runs": runs, "generation_s": generation_s})
@@ -321,9 +359,66 @@ def train_or_reuse(run_dir: Path, overrides: list[str]) -> None:
 
 
 def selected_checkpoint(run_dir: Path) -> Path:
-    """The checkpoint a finished run selected on val (its ``metrics.json``), else its ``last.ckpt``."""
+    """The checkpoint a finished run chose: on real views when it was (``REAL_SELECTION``), else on val (its
+    ``metrics.json``), else its ``last.ckpt``."""
+    chosen = run_dir / REAL_SELECTION
+    if chosen.is_file():
+        return Path(json.loads(chosen.read_text())["chosen"])
     metrics = json.loads((run_dir / "metrics.json").read_text())
     return Path(metrics.get("checkpoint") or run_dir / "checkpoints" / "last.ckpt")
+
+
+REAL_SELECTION = "real_selection.json"  # in a run folder chosen on real views: every checkpoint's counts
+
+
+def selection_overrides(args: argparse.Namespace, depth: str) -> list[str]:
+    """The ``effgrasp-eval`` overrides that read the selection views with one depth file."""
+    overrides = [f"data={args.select_data}", f"data.root={args.select_root}", f"data.dataset.depth={depth}"]
+    return [*overrides, "data.test_root=null"] if args.select_data == "synthetic" else overrides
+
+
+def epoch_checkpoints(run_dir: Path) -> list[Path]:
+    """Every epoch's checkpoint a run kept (``checkpoints/epoch*.ckpt``, not ``last.ckpt``), by epoch."""
+    return sorted((run_dir / "checkpoints").glob("epoch*.ckpt"), key=lambda path: _epoch_of(path))
+
+
+def _epoch_of(path: Path) -> int:
+    return int(torch.load(path, map_location="cpu", weights_only=True)["epoch"])
+
+
+def select_on_views(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Score each of ``run_dir``'s epoch checkpoints on the selection views (module doc) and write
+    ``run_dir/REAL_SELECTION``: ``{"views": {"data", "root", "depths"}, "checkpoints": [{"path", "epoch",
+    "correct": {depth: k}, "n": {depth: n}, "pooled": [k, n]}], "chosen": path}``.  A record of the same views
+    and checkpoints is reused (a finished run that is reused is not scored again)."""
+    from effgrasp.config import write_json
+    from effgrasp.errors import RunDirError
+    from effgrasp.eval import evaluate_all
+
+    views = {"data": args.select_data, "root": str(Path(args.select_root).resolve()), "depths": list(args.select_depths)}
+    checkpoints = epoch_checkpoints(run_dir)
+    if not checkpoints:
+        raise RunDirError(f"run folder {run_dir} keeps no epoch checkpoint to choose on real views from (a run made "
+                          "without --select-root keeps only its val choice); remove it or pass another --runs-dir")
+    record_path = run_dir / REAL_SELECTION
+    if record_path.is_file():
+        record = json.loads(record_path.read_text())
+        if record["views"] == views and [c["path"] for c in record["checkpoints"]] == [str(c) for c in checkpoints]:
+            return record
+    scored = []
+    for checkpoint in checkpoints:
+        row: dict[str, Any] = {"path": str(checkpoint), "epoch": _epoch_of(checkpoint), "correct": {}, "n": {}}
+        for depth in args.select_depths:
+            figures = evaluate_all(checkpoint, selection_overrides(args, depth),
+                                   run_dir / "real_selection" / checkpoint.stem / depth)
+            row["correct"][depth], row["n"][depth] = figures["correct"], figures["n"]
+        row["pooled"] = [sum(row["correct"].values()), sum(row["n"].values())]
+        log.info("%s on %s: %s", checkpoint.name, views["root"], row["correct"])
+        scored.append(row)
+    best = max(scored, key=lambda row: (row["pooled"][0], row["epoch"]))
+    record = {"views": views, "checkpoints": scored, "chosen": best["path"]}
+    write_json(record_path, record)
+    return record
 
 
 def anneal_overrides(args: argparse.Namespace, modality: str, run_dir: Path, start: Path) -> list[str]:
@@ -340,10 +435,12 @@ def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Pa
     metrics = json.loads((run_dir / "metrics.json").read_text())
     selected = selected_checkpoint(run_dir)
     name = f"{args.model}-{modality}.ckpt"
-    extra = {"command": command, "overrides": overrides, "metrics": metrics}
+    real = json.loads((run_dir / REAL_SELECTION).read_text()) if (run_dir / REAL_SELECTION).is_file() else None
+    extra = {"command": command, "overrides": overrides, "metrics": metrics, "real_selection": real}
     written = slim_checkpoint(selected, out / name, getattr(torch, args.weights_dtype), extra)
     log.info("wrote %s (%d bytes) from %s", out / name, written["bytes"], selected)
-    return {"file": name, "modality": modality, "metrics": metrics, "run_dir": str(run_dir), **written}
+    return {"file": name, "modality": modality, "metrics": metrics, "run_dir": str(run_dir), "real_selection": real,
+            **written}
 
 
 CARD_BEGIN, CARD_END = "<!-- make pretrain: begin -->", "<!-- make pretrain: end -->"

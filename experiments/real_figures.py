@@ -21,7 +21,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from effgrasp.metrics import rate_with_interval, wilson_interval
+from effgrasp.eval import evaluate_all
+from effgrasp.metrics import rate_with_interval
 
 
 def datasets(args: argparse.Namespace, synthetic_name: str = "synthetic") -> dict[str, list[str]]:
@@ -37,28 +38,6 @@ def datasets(args: argparse.Namespace, synthetic_name: str = "synthetic") -> dic
         found[synthetic_name] = ["data=synthetic", f"data.root={args.synthetic}", "data.test_root=null",
                               "data.dataset.depth=stereo"]
     return found
-
-
-def evaluate_all(checkpoint: Path, overrides: list[str], out: Path, precision: str = "32-true") -> dict[str, Any]:
-    """Top-1 / top-k of ``checkpoint`` on every sample of one dataset: counts and Wilson intervals.
-
-    ``precision``: the Lightning precision of the evaluation (fp32 by default, so that a figure does not depend
-    on whether the host has bf16 units: bf16 autocast moved 2 of 23 Jacquard images on one checkpoint)."""
-    from hydra import compose, initialize_config_dir
-
-    from effgrasp.config import CONF_DIR
-    from effgrasp.eval import evaluate
-
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(config_name="eval", overrides=[f"ckpt_path={checkpoint}", "split=all", *overrides,
-                                                     f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
-                                                     f"trainer.precision={precision}"])
-    metrics = evaluate(cfg)
-    n = int(metrics["n"]["all"])
-    correct = int(round(metrics["all"]["acc"] * n))
-    correct_topk = int(round(metrics["all"]["acc_topk"] * n))
-    return {"n": n, "correct": correct, "acc": correct / n, "ci95": wilson_interval(correct, n),
-            "correct_topk": correct_topk, "acc_topk": correct_topk / n}
 
 
 JACQUARD_DEPTHS = ("Jacquard perfect", "Jacquard stereo")  # the same scenes, read with either depth file

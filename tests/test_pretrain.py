@@ -165,3 +165,69 @@ def test_the_cards_use_lines_name_only_the_files_written() -> None:
     assert "rgb=" not in lines[0] and "depth=DEPTH.png" in lines[0]
     both = pretrain.use_lines(out, [{"file": "m-d.ckpt", "modality": "d"}, {"file": "m-rgbd.ckpt", "modality": "rgbd"}])
     assert "rgb=RGB.png depth=DEPTH.png" in both[3] and not any("rgbd" in line for line in both[:3])
+
+
+def test_real_view_selection_keeps_every_epoch_and_chooses_the_most_right_the_later_on_a_tie(tmp_path: Path,
+                                                                                               monkeypatch) -> None:
+    """The choice among a run's epoch checkpoints, with `effgrasp.eval.evaluate_all` replaced by fixed counts:
+    the most right top-1 grasps summed over the depth files wins, a tie goes to the later epoch, and a record of
+    the same views and checkpoints is reused without scoring again."""
+    import effgrasp.eval
+
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    for epoch in range(3):
+        torch.save({"epoch": epoch}, run_dir / "checkpoints" / f"epoch{epoch:03d}-val_acc0.5000.ckpt")
+    torch.save({"epoch": 2}, run_dir / "checkpoints" / "last.ckpt")
+    right = {("epoch000", "perfect"): 3, ("epoch000", "stereo"): 1, ("epoch001", "perfect"): 1,
+             ("epoch001", "stereo"): 4, ("epoch002", "perfect"): 2, ("epoch002", "stereo"): 2}
+    calls = []
+
+    def fixed(checkpoint: Path, overrides: list[str], out: Path, precision: str = "32-true") -> dict:
+        depth = next(o.split("=", 1)[1] for o in overrides if o.startswith("data.dataset.depth="))
+        calls.append((Path(checkpoint).name, depth, overrides))
+        return {"n": 5, "correct": right[Path(checkpoint).name[:8], depth]}
+
+    monkeypatch.setattr(effgrasp.eval, "evaluate_all", fixed)
+    args = pretrain.parse(["--select-root", str(tmp_path / "views"), "--select-data", "jacquard"])
+    record = pretrain.select_on_views(run_dir, args)
+    assert [row["epoch"] for row in record["checkpoints"]] == [0, 1, 2]  # last.ckpt is not a candidate
+    assert [row["pooled"] for row in record["checkpoints"]] == [[4, 10], [5, 10], [4, 10]]
+    assert Path(record["chosen"]).name.startswith("epoch001")
+    assert pretrain.selected_checkpoint(run_dir) == Path(record["chosen"])
+    assert calls[0][2] == ["data=jacquard", f"data.root={tmp_path / 'views'}", "data.dataset.depth=perfect"]
+    right[("epoch002", "stereo")] = 3  # now 5 as well: the tie goes to the later epoch
+    (run_dir / pretrain.REAL_SELECTION).unlink()
+    assert Path(pretrain.select_on_views(run_dir, args)["chosen"]).name.startswith("epoch002")
+    scored = len(calls)
+    assert pretrain.select_on_views(run_dir, args) == json.loads((run_dir / pretrain.REAL_SELECTION).read_text())
+    assert len(calls) == scored  # the same views and checkpoints: reused
+
+
+def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_anneals(tmp_path: Path) -> None:
+    """``--select-root``: both runs keep every epoch, each is chosen on the views (here generated scenes read
+    with both depth files), the anneal starts from the first run's choice, the file holds the anneal's choice
+    and the card says it was chosen on views, not on val."""
+    from effgrasp.synth.generate import generate_scenes
+
+    views = generate_scenes(tmp_path / "views", 3, res=64, seed=11, objects="test", randomize=True, progress=False)
+    argv = tiny_argv(tmp_path, "--max-epochs", "2", "--anneal-min", "1", "--select-root", str(views[0].parent),
+                     "--select-data", "synthetic")
+    runs = pretrain.pretrain(pretrain.parse(argv), "test")
+    first, anneal = tmp_path / "runs" / "effgrasp_lite-d", tmp_path / "runs" / "effgrasp_lite-d-anneal"
+    records = [json.loads((run / pretrain.REAL_SELECTION).read_text()) for run in (first, anneal)]
+    for record in records:
+        assert [row["epoch"] for row in record["checkpoints"]] == [0, 1]
+        assert all(row["n"] == {"perfect": 3, "stereo": 3} for row in record["checkpoints"])
+        best = max(record["checkpoints"], key=lambda row: (row["pooled"][0], row["epoch"]))
+        assert record["chosen"] == best["path"]
+    assert "callbacks.model_checkpoint.save_top_k=-1" in json.loads((first / pretrain.RUN_RECORD).read_text())["overrides"]
+    assert f"init_from={records[0]['chosen']}" in json.loads((anneal / "metrics.json").read_text())["overrides"]
+    written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
+    chosen = torch.load(records[1]["chosen"], map_location="cpu", weights_only=True)["state_dict"]
+    for key, value in written["state_dict"].items():
+        assert torch.equal(value, chosen[key].to(value.dtype)), key
+    assert written["pretrain"]["real_selection"] == records[1] == runs[0]["real_selection"]
+    card = (tmp_path / "w" / "README.md").read_text()
+    assert "checkpoint chosen on **real views**" in card and "was chosen on **real views**, not on val" in card
+    assert "whose own real-view choice is the file" in card
