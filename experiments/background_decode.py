@@ -33,7 +33,6 @@ the background.  Writes ``<out>/background_decode.{json,md}``.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +43,7 @@ import torch
 from effgrasp.data.depth_norm import BACKGROUND_RISE
 from effgrasp.metrics import rate_with_interval
 from experiments.int8_accuracy import eval_dataset, metric_settings
-from experiments.real_figures import add_dataset_arguments, write_tables
-from experiments.real_figures import datasets as real_datasets
+from experiments.real_figures import per_checkpoint_main
 
 CANDIDATES = 20  # peaks decoded an image, best first, among which the masked top-1 is the first off the mask
 ON_TABLE_M = BACKGROUND_RISE  # |height| within this of the plane: the bare table
@@ -220,23 +218,9 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("checkpoints", type=Path, nargs="+")
-    add_dataset_arguments(parser)
-    parser.add_argument("--out", type=Path, default=Path("outputs/background_decode"))
-    return parser.parse_args(argv)
-
-
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    args = parse_args(argv)
-    sets = real_datasets(args)
-    if not sets:
-        raise SystemExit("background_decode: give at least one of --cornell, --jacquard, --synthetic")
-    results = {checkpoint.name: measure(checkpoint, sets) for checkpoint in args.checkpoints}
-    record = {"checkpoints": [str(c) for c in args.checkpoints], "results": results}
-    write_tables(args.out, "background_decode", record, markdown(results))
-    return record
+    """``{"checkpoints", "results": {checkpoint name: {dataset: per-image record}}}`` (module doc)."""
+    return per_checkpoint_main(argv, "background_decode", __doc__.split("\n")[0], measure, markdown)
 
 
 if __name__ == "__main__":

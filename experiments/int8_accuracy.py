@@ -52,7 +52,8 @@ TOP_K = 5
 def eval_dataset(checkpoint: Path, overrides: list[str]) -> tuple[Any, list[int]]:
     """``(dataset, indices)``: one dataset as ``effgrasp-eval ckpt_path=checkpoint split=all <overrides>`` reads it
     (`effgrasp.eval.data_config_for`: the checkpoint's input settings, the eval crop; the datamodule's ``all``
-    part); ``dataset[i]`` is the network's item, ``dataset.eval_sample(i)`` the crop it was made from."""
+    part); ``dataset[i]`` is the network's item and, for the readers' datasets (not ``data.shards``),
+    ``dataset.eval_sample(i)`` the crop it was made from."""
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 

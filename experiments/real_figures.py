@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +96,27 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
             print(f"{checkpoint} {name}: {rate_with_interval(row[name]['correct'], row[name]['n'])}", flush=True)
     write_tables(args.out, "real_figures", results, markdown(results))
     return results
+
+
+def per_checkpoint_main(argv: list[str] | None, stem: str, description: str,
+                        measure: Callable[[Path, dict[str, list[str]]], dict[str, Any]],
+                        markdown: Callable[[dict[str, Any]], str]) -> dict[str, Any]:
+    """The command line of a per-image tool over checkpoints and datasets (``CKPT [CKPT ...] --cornell /
+    --jacquard / --synthetic ROOT --out DIR``, default ``outputs/<stem>``): ``measure(checkpoint, {dataset:
+    effgrasp-eval overrides})`` for each checkpoint, ``<out>/<stem>.{json,md}`` written (`write_tables`) and the
+    record ``{"checkpoints", "results": {checkpoint name: measured}}`` returned."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("checkpoints", type=Path, nargs="+")
+    add_dataset_arguments(parser)
+    parser.add_argument("--out", type=Path, default=Path("outputs") / stem)
+    args = parser.parse_args(argv)
+    sets = datasets(args)
+    if not sets:
+        parser.error("give at least one of --cornell, --jacquard, --synthetic")
+    results = {checkpoint.name: measure(checkpoint, sets) for checkpoint in args.checkpoints}
+    record = {"checkpoints": [str(c) for c in args.checkpoints], "results": results}
+    write_tables(args.out, stem, record, markdown(results))
+    return record
 
 
 def write_tables(out: Path, stem: str, record: dict[str, Any], text: str) -> None:
