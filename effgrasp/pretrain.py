@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -152,8 +153,9 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
     """The Markdown model card (``<out>/README.md``, between :data:`CARD_BEGIN` and :data:`CARD_END`) from the
     runs' figures and the randomisation ``ranges`` the scenes were drawn from (None: the defaults)."""
     ranges = ranges or Randomization()
-    rows = ["| file | params | size | epochs / steps | train time | val top-1 | test top-1 (unseen objects) | test top-5 |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    of_val = " of the val choice" if args.select_root else ""  # the run's metrics.json: its val-chosen checkpoint
+    rows = [f"| file | params | size | epochs / steps | train time | val top-1{of_val} | test top-1{of_val} (unseen "
+            f"objects) | test top-5{of_val} |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for run in runs:
         metrics = run["metrics"]
         rows.append(f"| `{run['file']}` | {metrics['params']:,} | {run['bytes'] / 1e6:.1f} MB | "
@@ -165,12 +167,16 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
               f"(a second run, `<model>-<modality>-anneal`, whose own {'real-view' if args.select_root else 'val'} choice is "
               "the file)" if args.anneal_min > 0 else "")
     chosen_on = "**real views** (below)" if args.select_root else "**val**"
+    used = ("no real image was trained on; labelled real views chose the checkpoints (below)" if args.select_root
+            else "no real image was used")
+    real_figures = ("Other real-camera figures (Cornell, other cameras; fine-tuned vs from scratch)" if args.select_root
+                    else "Real-camera figures (zero-shot on Cornell / Jacquard, fine-tuned vs from scratch)")
     out = Path(args.out)
     first = out / runs[0]["file"] if runs else out / f"{args.model}-{args.modalities[0]}.ckpt"
     return f"""# Pretrained weights
 
 EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic scenes only (`make pretrain`,
-`effgrasp/pretrain.py`); no real image was used.
+`effgrasp/pretrain.py`); {used}.
 
 ## Data
 - {args.scenes} randomised scenes of the training object families (`random_urdfs` ids not divisible by 5),
@@ -184,11 +190,11 @@ EffGraspNet (`model={args.model}`) pretrained on domain-randomised synthetic sce
 ## Budget and figures
 At most {args.budget_min:g} min of training per file on this machine's CPU at the default precision
 (`effgrasp/precision.py`), batch {args.batch_size}{anneal}; checkpoint chosen on {chosen_on}, **test** evaluated once
-on the unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
+(on the val choice) on the unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
 
 {chr(10).join(rows)}
 {chr(10) + chr(10).join(selection_lines(runs)) + chr(10) if selection_lines(runs) else ""}
-Real-camera figures (zero-shot on Cornell / Jacquard, fine-tuned vs from scratch) are not produced by
+{real_figures} are not produced by
 `make pretrain`; they belong here with their split and budget when measured.
 
 ## Reproduce
@@ -273,6 +279,8 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
         overrides = train_overrides(args, modality, run_dir)
         check_run_record(run_dir, overrides)
         planned.append((modality, run_dir, overrides))
+    if args.select_root:
+        check_selection(args)
     runs = []
     for modality, run_dir, overrides in planned:
         train_or_reuse(run_dir, overrides)
@@ -377,37 +385,79 @@ def selection_overrides(args: argparse.Namespace, depth: str) -> list[str]:
     return [*overrides, "data.test_root=null"] if args.select_data == "synthetic" else overrides
 
 
-def epoch_checkpoints(run_dir: Path) -> list[Path]:
-    """Every epoch's checkpoint a run kept (``checkpoints/epoch*.ckpt``, not ``last.ckpt``), by epoch."""
-    return sorted((run_dir / "checkpoints").glob("epoch*.ckpt"), key=lambda path: _epoch_of(path))
+_EPOCH_FILE = re.compile(r"^epoch(\d+)")  # conf/callbacks/default.yaml: "epoch{epoch:03d}-val_acc{...}"
 
 
-def _epoch_of(path: Path) -> int:
-    return int(torch.load(path, map_location="cpu", weights_only=True)["epoch"])
+def epoch_checkpoints(run_dir: Path) -> dict[int, Path]:
+    """``{epoch: checkpoint}`` of every epoch a run kept (``checkpoints/epoch*.ckpt``, not ``last.ckpt``), the
+    epoch read from the file name; where an epoch has two files (a run killed between its two checkpoint saves
+    redoes the epoch and Lightning writes ``...-v1.ckpt``), the newer one, resolved paths."""
+    found: dict[int, Path] = {}
+    for path in sorted((run_dir / "checkpoints").glob("epoch*.ckpt")):
+        epoch = int(_EPOCH_FILE.match(path.name).group(1))
+        if epoch not in found or path.stat().st_mtime_ns > found[epoch].stat().st_mtime_ns:
+            found[epoch] = path.resolve()
+    return dict(sorted(found.items()))
+
+
+def _files_stamp(paths: list[Path]) -> list[list]:
+    return [[str(path), path.stat().st_size, path.stat().st_mtime_ns] for path in paths]
+
+
+def views_stamp(root: Path) -> list[int]:
+    """``[files, bytes]`` under the selection views' folder: a record scored on another set of files is not
+    reused."""
+    files = [path for path in root.rglob("*") if path.is_file()]
+    return [len(files), sum(path.stat().st_size for path in files)]
+
+
+def check_selection(args: argparse.Namespace) -> None:
+    """Before any training: the selection views' folder exists and each ``--select-depths`` reading of it composes
+    (``effgrasp-eval``'s config; a data config without that depth key fails here, not after the first run)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from effgrasp.config import CONF_DIR
+    from effgrasp.errors import ConfigError
+
+    if not Path(args.select_root).is_dir():
+        raise ConfigError(f"--select-root {args.select_root}: no such folder")
+    for depth in args.select_depths:
+        try:
+            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+                compose(config_name="eval", overrides=["split=all", *selection_overrides(args, depth)])
+        except (HydraException, OmegaConfBaseException) as err:
+            raise ConfigError(f"--select-data {args.select_data} --select-depths {depth}: "
+                              f"{str(err).splitlines()[0]}") from None
 
 
 def select_on_views(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
     """Score each of ``run_dir``'s epoch checkpoints on the selection views (module doc) and write
-    ``run_dir/REAL_SELECTION``: ``{"views": {"data", "root", "depths"}, "checkpoints": [{"path", "epoch",
-    "correct": {depth: k}, "n": {depth: n}, "pooled": [k, n]}], "chosen": path}``.  A record of the same views
-    and checkpoints is reused (a finished run that is reused is not scored again)."""
+    ``run_dir/REAL_SELECTION``: ``{"views": {"data", "root", "depths", "files"}, "checkpoints": [{"path", "epoch",
+    "correct": {depth: k}, "n": {depth: n}, "pooled": [k, n]}], "stamp": [[path, bytes, mtime_ns], ...],
+    "chosen": path}``.  A record of the same views (settings and files) and the same checkpoint files is reused
+    (a finished run that is reused is not scored again); a new or rewritten checkpoint is scored anew."""
     from effgrasp.config import write_json
     from effgrasp.errors import RunDirError
     from effgrasp.eval import evaluate_all
 
-    views = {"data": args.select_data, "root": str(Path(args.select_root).resolve()), "depths": list(args.select_depths)}
+    root = Path(args.select_root).resolve()
+    views = {"data": args.select_data, "root": str(root), "depths": list(args.select_depths),
+             "files": views_stamp(root)}
     checkpoints = epoch_checkpoints(run_dir)
     if not checkpoints:
-        raise RunDirError(f"run folder {run_dir} keeps no epoch checkpoint to choose on real views from (a run made "
-                          "without --select-root keeps only its val choice); remove it or pass another --runs-dir")
+        raise RunDirError(f"run folder {run_dir} has no epoch checkpoint (checkpoints/epoch*.ckpt) to choose on real "
+                          "views from; remove it or pass another --runs-dir")
+    stamp = _files_stamp(list(checkpoints.values()))
     record_path = run_dir / REAL_SELECTION
     if record_path.is_file():
         record = json.loads(record_path.read_text())
-        if record["views"] == views and [c["path"] for c in record["checkpoints"]] == [str(c) for c in checkpoints]:
+        if record.get("views") == views and record.get("stamp") == stamp:
             return record
     scored = []
-    for checkpoint in checkpoints:
-        row: dict[str, Any] = {"path": str(checkpoint), "epoch": _epoch_of(checkpoint), "correct": {}, "n": {}}
+    for epoch, checkpoint in checkpoints.items():
+        row: dict[str, Any] = {"path": str(checkpoint), "epoch": epoch, "correct": {}, "n": {}}
         for depth in args.select_depths:
             figures = evaluate_all(checkpoint, selection_overrides(args, depth),
                                    run_dir / "real_selection" / checkpoint.stem / depth)
@@ -416,7 +466,7 @@ def select_on_views(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         log.info("%s on %s: %s", checkpoint.name, views["root"], row["correct"])
         scored.append(row)
     best = max(scored, key=lambda row: (row["pooled"][0], row["epoch"]))
-    record = {"views": views, "checkpoints": scored, "chosen": best["path"]}
+    record = {"views": views, "checkpoints": scored, "stamp": stamp, "chosen": best["path"]}
     write_json(record_path, record)
     return record
 

@@ -22,7 +22,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from effgrasp.eval import evaluate_all
 from effgrasp.metrics import rate_with_interval
 
 
@@ -91,6 +90,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
     for checkpoint in args.checkpoints:
         row = results.setdefault(str(checkpoint), {})
         for name, overrides in datasets(args).items():
+            from effgrasp.eval import evaluate_all
+
             run_dir = args.out / checkpoint.stem / name.replace(" ", "_")
             row[name] = evaluate_all(checkpoint, overrides, run_dir, args.precision)
             print(f"{checkpoint} {name}: {rate_with_interval(row[name]['correct'], row[name]['n'])}", flush=True)

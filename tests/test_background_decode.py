@@ -17,8 +17,9 @@ import torch
 from test_depth_norm import _wall_scene
 
 from effgrasp.decoding import decode
+from effgrasp.eval import evaluate_all
 from experiments import background_decode
-from experiments.real_figures import datasets, evaluate_all
+from experiments.real_figures import datasets
 
 REPO = Path(__file__).resolve().parents[1]
 

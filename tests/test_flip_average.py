@@ -13,10 +13,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from effgrasp.eval import evaluate_all
 from effgrasp.geometry import grasps_to_polygons
 from effgrasp.representation import encode_gaussian
 from experiments import flip_average
-from experiments.real_figures import datasets, evaluate_all
+from experiments.real_figures import datasets
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = 48

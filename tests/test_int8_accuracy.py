@@ -10,8 +10,8 @@ import math
 from test_detector import bar_scenes, tiny_checkpoint
 
 from effgrasp import runtime
+from effgrasp.eval import evaluate_all
 from experiments import int8_accuracy
-from experiments.real_figures import evaluate_all
 
 
 def test_same_grasp_rule():

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -73,6 +74,7 @@ def test_tiny_pretraining_writes_then_reuses_its_run_and_refuses_other_settings(
     assert again[0]["metrics"] == first[0]["metrics"]
     card = (tmp_path / "w" / "README.md").read_text()
     assert pretrain.CARD_BEGIN in card and "data.depth_norm=mean" in card
+    assert "no real image was used" in card and "chosen on **val**" in card and "of the val choice" not in card
     outputs = {p: p.stat().st_mtime_ns for p in (tmp_path / "w").iterdir()}
     other = tiny_argv(tmp_path, "--depth-norm", "table", "--output-size", "72")
     with pytest.raises(RunDirError, match=r"made with other settings \(data.depth_norm: mean -> table; "
@@ -189,6 +191,7 @@ def test_real_view_selection_keeps_every_epoch_and_chooses_the_most_right_the_la
         return {"n": 5, "correct": right[Path(checkpoint).name[:8], depth]}
 
     monkeypatch.setattr(effgrasp.eval, "evaluate_all", fixed)
+    (tmp_path / "views").mkdir()
     args = pretrain.parse(["--select-root", str(tmp_path / "views"), "--select-data", "jacquard"])
     record = pretrain.select_on_views(run_dir, args)
     assert [row["epoch"] for row in record["checkpoints"]] == [0, 1, 2]  # last.ckpt is not a candidate
@@ -202,6 +205,21 @@ def test_real_view_selection_keeps_every_epoch_and_chooses_the_most_right_the_la
     scored = len(calls)
     assert pretrain.select_on_views(run_dir, args) == json.loads((run_dir / pretrain.REAL_SELECTION).read_text())
     assert len(calls) == scored  # the same views and checkpoints: reused
+    # a resumed run that redid epoch 1 (a newer "-v1" file) and went on to epoch 3: scored anew, one file an epoch
+    time.sleep(0.01)
+    torch.save({"epoch": 1}, run_dir / "checkpoints" / "epoch001-val_acc0.5000-v1.ckpt")
+    torch.save({"epoch": 3}, run_dir / "checkpoints" / "epoch003-val_acc0.5000.ckpt")
+    right[("epoch001", "stereo")], right[("epoch003", "perfect")], right[("epoch003", "stereo")] = 9, 0, 0
+    record = pretrain.select_on_views(run_dir, args)
+    assert len(calls) > scored and [row["epoch"] for row in record["checkpoints"]] == [0, 1, 2, 3]
+    assert Path(record["chosen"]).name == "epoch001-val_acc0.5000-v1.ckpt" and Path(record["chosen"]).is_absolute()
+    # views read with a depth key their data config lacks: refused before any training, in one line
+    from effgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--select-data cornell --select-depths perfect"):
+        pretrain.check_selection(pretrain.parse(["--select-root", str(tmp_path / "views"), "--select-data", "cornell"]))
+    with pytest.raises(ConfigError, match="no such folder"):
+        pretrain.check_selection(pretrain.parse(["--select-root", str(tmp_path / "none")]))
 
 
 def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_anneals(tmp_path: Path) -> None:
@@ -231,3 +249,5 @@ def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_anne
     card = (tmp_path / "w" / "README.md").read_text()
     assert "checkpoint chosen on **real views**" in card and "was chosen on **real views**, not on val" in card
     assert "whose own real-view choice is the file" in card
+    assert "no real image was used" not in card and "no real image was trained on" in card
+    assert "val top-1 of the val choice" in card and "zero-shot on Cornell / Jacquard" not in card
