@@ -167,6 +167,7 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
               f"(a second run, `<model>-<modality>-anneal`, whose own {'real-view' if args.select_root else 'val'} choice is "
               "the file)" if args.anneal_min > 0 else "")
     chosen_on = "**real views** (below)" if args.select_root else "**val**"
+    selected = selection_lines(runs)
     used = ("no real image was trained on; labelled real views chose the checkpoints (below)" if args.select_root
             else "no real image was used")
     real_figures = ("Other real-camera figures (Cornell, other cameras; fine-tuned vs from scratch)" if args.select_root
@@ -193,7 +194,7 @@ At most {args.budget_min:g} min of training per file on this machine's CPU at th
 (on the val choice) on the unseen objects' synthetic scenes with the rectangle metric (top-1, angle < 30° and IoU > 0.25).
 
 {chr(10).join(rows)}
-{chr(10) + chr(10).join(selection_lines(runs)) + chr(10) if selection_lines(runs) else ""}
+{chr(10) + chr(10).join(selected) + chr(10) if selected else ""}
 {real_figures} are not produced by
 `make pretrain`; they belong here with their split and budget when measured.
 

@@ -71,14 +71,14 @@ def centre_pixel(grasp: torch.Tensor, size: int) -> tuple[int, int] | None:
     return row, column
 
 
-def first_off_mask(grasps: torch.Tensor, mask: np.ndarray) -> torch.Tensor:
-    """``(1, 6)``: the first row of ``grasps`` ``(k, 6)`` (decoded, best first) with a grasp whose centre pixel
-    is not in ``mask`` ``(S, S)``; a zero row (no grasp) when there is none."""
-    for grasp in grasps:
+def first_off_mask(grasps: torch.Tensor, mask: np.ndarray) -> int | None:
+    """The index of the first row of ``grasps`` ``(k, 6)`` (decoded, best first) with a grasp whose centre pixel
+    is not in ``mask`` ``(S, S)``; None when there is none."""
+    for index, grasp in enumerate(grasps):
         at = centre_pixel(grasp, mask.shape[0])
         if at is not None and not mask[at]:
-            return grasp[None].clone()
-    return torch.zeros(1, grasps.shape[-1], dtype=grasps.dtype)
+            return index
+    return None
 
 
 def label_height(height: np.ndarray, polygons: np.ndarray) -> float | None:
@@ -122,21 +122,23 @@ def per_image(net: torch.nn.Module, info: dict[str, Any], overrides: list[str],
         with torch.no_grad():
             maps = {key: value.float() for key, value in net(item["image"][None]).items()}
         grasps = decode(maps, k=CANDIDATES, **settings)[0]
-        plain, masked = grasps[:1], first_off_mask(grasps, mask)
+        right = grasp_success(grasps, item["polygons"], **metric)  # (CANDIDATES,): each peak's decision
+        index = first_off_mask(grasps, mask)
         size = mask.shape[0]
-        plain_at, masked_at = centre_pixel(plain[0], size), centre_pixel(masked[0], size)
+        plain_at = centre_pixel(grasps[0], size)
+        masked_at = None if index is None else centre_pixel(grasps[index], size)
         distance = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5) if mask.any() else None
         centres = item["polygons"].reshape(-1, 4, 2).mean(dim=1).round().long().clamp(0, size - 1).numpy()
-        found["plain"].append(bool(grasp_success(plain, item["polygons"], **metric)[0]))
-        found["masked"].append(bool(grasp_success(masked, item["polygons"], **metric)[0]))
+        found["plain"].append(bool(right[0]))
+        found["masked"].append(index is not None and bool(right[index]))
         found["top1_on_background"].append(plain_at is not None and bool(mask[plain_at]))
         found["masked_top1"].append(
-            None if masked_at is None else [round(v, 3) for v in masked[0, [0, 1, 5]].tolist()])
+            None if masked_at is None else [round(v, 3) for v in grasps[index, [0, 1, 5]].tolist()])
         found["masked_top1_height_m"].append(None if masked_at is None else round(float(height[masked_at]), 4))
         found["masked_top1_mask_distance_px"].append(
             None if masked_at is None or distance is None else round(float(distance[masked_at]), 2))
-        right = grasp_success(grasps, item["polygons"], **metric).nonzero()
-        found["first_correct_rank"].append(int(right[0, 0]) + 1 if right.numel() else None)
+        ranks = right.nonzero()
+        found["first_correct_rank"].append(int(ranks[0, 0]) + 1 if ranks.numel() else None)
         found["background_px"].append(int(mask.sum()))
         found["labels_on_background"].append(int(mask[centres[:, 1], centres[:, 0]].sum()))
         level = label_height(height, item["polygons"].numpy())

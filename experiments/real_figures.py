@@ -85,13 +85,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, Any]]]:
+    from effgrasp.eval import evaluate_all
+
     args = parse_args(argv)
     results: dict[str, dict[str, dict[str, Any]]] = {}
     for checkpoint in args.checkpoints:
         row = results.setdefault(str(checkpoint), {})
         for name, overrides in datasets(args).items():
-            from effgrasp.eval import evaluate_all
-
             run_dir = args.out / checkpoint.stem / name.replace(" ", "_")
             row[name] = evaluate_all(checkpoint, overrides, run_dir, args.precision)
             print(f"{checkpoint} {name}: {rate_with_interval(row[name]['correct'], row[name]['n'])}", flush=True)

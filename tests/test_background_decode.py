@@ -47,13 +47,12 @@ def test_a_peak_on_the_wall_gives_way_to_the_one_on_the_box_at_the_tables_edge()
     grasps = decode(maps, k=background_decode.CANDIDATES)[0]
     moved = background_decode.first_off_mask(grasps, mask)
     assert background_decode.centre_pixel(grasps[0], 224) == wall
-    assert background_decode.centre_pixel(moved[0], 224) == box
-    torch.testing.assert_close(moved[0], grasps[1])
+    assert moved == 1 and background_decode.centre_pixel(grasps[moved], 224) == box
     zeroed = decode({**maps, "q": q * torch.from_numpy(~mask)[None, None].float()}, k=1)[0, 0]
     foot = background_decode.centre_pixel(zeroed, 224)  # the smoothed wall's foot wins instead, beside the mask
     assert foot != box and cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)[foot] <= 4
     assert background_decode.centre_pixel(torch.zeros(6), 224) is None  # no grasp: no pixel
-    assert not background_decode.first_off_mask(grasps[:1], mask).any()  # only the wall's peak: no grasp left
+    assert background_decode.first_off_mask(grasps[:1], mask) is None  # only the wall's peak: no grasp left
     # a labelled rectangle on the box's top face reads the box's height along the view ray (the analytic oracle)
     rows, columns = box[0] + np.array([-2, -2, 2, 2]), box[1] + np.array([-3, 3, 3, -3])
     polygon = np.stack([columns, rows], axis=1)[None].astype(np.float32)
