@@ -53,6 +53,7 @@ class GraspDataset(Dataset):
             both at the output scale; the decoded source arrays (:meth:`read`) only in the disk mode.
         cache_dir: folder of the disk cache.
         cache_max_bytes: the memory cache's budget (None: unbounded; `effgrasp.data.cache.memory_budget`).
+            Readers that share one process's budget share one cache instead (:meth:`use_cache`).
         seed: seed of the augmentation (item ``i`` at epoch ``e`` draws from ``SeedSequence([seed, e, i])``).
         photometric: with ``augment``, also rgb colour jitter and depth noise / holes (never without it).
         depth_norm: the depth channel's normalisation, ``"mean"``, ``"table"`` or ``"table_bg"``
@@ -106,7 +107,7 @@ class GraspDataset(Dataset):
         if not records:
             raise DatasetError(f"{self.root}: no labelled samples found (expected {self.layout})")
         self.records = records
-        self.cache.expected_entries = len(records)
+        self.cache.expect(self.root, len(records))
         logger.info("%s", self.summary())
 
     # --- subclass hooks -------------------------------------------------------------------------------
@@ -122,6 +123,13 @@ class GraspDataset(Dataset):
         return f"{self.name} at {self.root}: {counts}"
 
     # --- public API -----------------------------------------------------------------------------------
+    def use_cache(self, cache: ArrayCache) -> None:
+        """Keep this reader's arrays in ``cache``, shared with other readers, so that one process holds one
+        memory budget (`GraspDataModule` gives its train, eval, test and mix readers one cache); this
+        reader's samples count in the cache's expected entries (`ArrayCache.expect`)."""
+        cache.expect(self.root, len(self.records))
+        self.cache = cache
+
     @property
     def needs_depth(self) -> bool:
         return "d" in self.modality

@@ -8,10 +8,13 @@ instead, `effgrasp.data.transforms.SampleTransform.canvas`, tagged with its sett
 - ``"memory"``: a dict in the dataset object, holding only arrays at the output scale (the train canvas, the
   eval crop: ``get(..., source=True)``, the decoded source arrays, is never kept in memory) and at most
   ``max_bytes`` of them: once full, further entries are computed every time, with one logged line (the first
-  entry also logs when ``expected_entries`` of its size would not fit).  With ``num_workers > 0`` every
-  DataLoader worker holds its own copy (workers are forked processes), so each worker decodes a file once;
-  the cache lives as long as the workers (``persistent_workers=True`` keeps it across epochs).  For datasets
-  that do not fit, the shards of ``effgrasp-shard`` (``data.shards``) replace the cache.
+  entry also logs when ``expected_entries`` of its size would not fit).  One cache, so one budget, per process:
+  `effgrasp.data.datamodule.GraspDataModule` gives its train, eval, test and mix readers the same cache
+  (`effgrasp.data.base.GraspDataset.use_cache`; the keys name the files and what was computed from them, so
+  readers never collide).  With ``num_workers > 0`` every DataLoader worker holds its own copy (workers are
+  forked processes), so each worker decodes a file once; the cache lives as long as the workers
+  (``persistent_workers=True`` keeps it across epochs).  For datasets that do not fit, the shards of
+  ``effgrasp-shard`` (``data.shards``) replace the cache.
 - ``"disk"``: one ``.npz`` per sample under ``cache_dir``; shared by all workers and all runs.  Files are
   written to a temporary name and renamed, so concurrent workers never read half a file.
 - ``None``: decode every time.
@@ -33,7 +36,7 @@ log = logging.getLogger("effgrasp.data")
 
 Arrays = dict[str, np.ndarray | None]
 CACHE_MODES = ("memory", "disk", None)
-MEMORY_SHARE = 0.5  # of the memory available at start, split between the loader processes (memory_budget)
+MEMORY_SHARE = 0.5  # of the memory available at start, split between one loader's processes (memory_budget)
 
 
 def available_memory() -> int:
@@ -50,8 +53,9 @@ def available_memory() -> int:
 
 
 def memory_budget(max_gb: float | None, num_workers: int = 0) -> int:
-    """The byte budget of one process's memory cache: ``max_gb`` GB when given, else :data:`MEMORY_SHARE` of the
-    available memory split between the ``max(1, num_workers)`` loader processes that each hold a copy."""
+    """The byte budget of one process's memory cache (shared by all its readers): ``max_gb`` GB when given, else
+    :data:`MEMORY_SHARE` of the available memory split between the ``max(1, num_workers)`` processes of the
+    train loader, each of which holds a copy (the main process with ``num_workers=0``)."""
     if max_gb is not None:
         return int(float(max_gb) * 1e9)
     return int(MEMORY_SHARE * available_memory() / max(1, int(num_workers)))
@@ -77,12 +81,15 @@ class ArrayCache:
     Args:
         mode: ``"memory"``, ``"disk"`` or ``None`` (no caching).
         cache_dir: folder of the ``.npz`` files; required for ``"disk"`` (created when missing).
-        max_bytes: the memory mode's budget (None: unbounded); see the module doc.
-        expected_entries: how many entries a full pass would make (the dataset's size), for the early warning.
+        max_bytes: the memory mode's budget, for all the readers that share the cache (None: unbounded); see
+            the module doc.
+
+    ``expected_entries``: how many entries a full pass would make, for the early warning: the sum of the sample
+    counts given to :meth:`expect`, one per source folder.
     """
 
     def __init__(self, mode: str | None = "memory", cache_dir: str | Path | None = None,
-                 max_bytes: int | None = None, expected_entries: int | None = None) -> None:
+                 max_bytes: int | None = None) -> None:
         if mode not in CACHE_MODES:
             raise ValueError(f"cache must be one of {CACHE_MODES}, got {mode!r}")
         if mode == "disk" and cache_dir is None:
@@ -93,9 +100,18 @@ class ArrayCache:
         self.hits = 0
         self.misses = 0
         self.max_bytes = None if max_bytes is None else int(max_bytes)
-        self.expected_entries = expected_entries
+        self.expected: dict[str, int] = {}  # source folder -> samples
         self.bytes = 0  # held by the memory mode
         self.full = False
+
+    def expect(self, source: str | Path, count: int) -> None:
+        """Record that the readers of folder ``source`` make ``count`` entries in a full pass (the train and eval
+        readers of one folder count once: each sample is either a train canvas or an eval crop)."""
+        self.expected[os.path.abspath(source)] = int(count)
+
+    @property
+    def expected_entries(self) -> int:
+        return sum(self.expected.values())
 
     def get(self, paths: Sequence[Path], load: Callable[[], Arrays], tag: str = "", source: bool = False) -> Arrays:
         """Arrays computed from ``paths`` by ``load`` (a dict of arrays or ``None``), cached by

@@ -141,7 +141,7 @@ class GraspDataModule(L.LightningDataModule):
         photometric: with ``augment``, also rgb colour jitter and depth noise / holes in the train part.
             ``cache="memory"`` with ``num_workers > 0``: every worker decodes and keeps its own copy (the
             workers are persistent, so it lasts across epochs); ``"disk"`` shares one cache across workers
-            and runs.  In the main process the train and eval readers share one memory cache.
+            and runs.  The module's readers (train, eval, test, mix) share one cache, so one budget, per process.
         test_root: optional folder of separate test data (same format); see the module docstring.
         depth_norm: the depth channel's normalisation, ``"mean"`` (GG-CNN's), ``"table"`` (view-robust)
             or ``"table_bg"`` (``table`` with what does not rest on the table read as background),
@@ -152,9 +152,9 @@ class GraspDataModule(L.LightningDataModule):
         shards: a folder of ``effgrasp-shard`` (see the module doc) to read instead of ``root`` / ``test_root``
             (which then only name what was sharded); ``None``: the file readers.
         pin_memory: pin the batches for the GPU: ``None`` → when the trainer runs on CUDA.
-        cache_max_gb: the memory cache's budget per loader process (`effgrasp.data.cache.memory_budget`; None:
-            half the memory available at start, split between the loader processes); beyond it samples are
-            computed every time, with one logged line.
+        cache_max_gb: the memory cache's budget per loader process, for all its readers together
+            (`effgrasp.data.cache.memory_budget`; None: half the memory available at start, split between the
+            train loader's processes); beyond it samples are computed every time, with one logged line.
     """
 
     def __init__(
@@ -215,6 +215,7 @@ class GraspDataModule(L.LightningDataModule):
         self._datasets: dict[bool, Dataset] = {}
         self._indices: dict[str, list[int]] | None = None
         self.cache_max_gb = cache_max_gb
+        self._array_cache = None  # the readers' one cache (_share_cache)
         self.shards = None if shards in (None, "", "null") else str(shards)
         self.pin_memory = pin_memory
         self._shard_set = None
@@ -222,14 +223,21 @@ class GraspDataModule(L.LightningDataModule):
             raise ConfigError("data.mix_root with data.shards: mixing synthetic scenes into streamed shards is not "
                               "supported; pass data.mix_root=null (or train from the files)")
 
-    def _cache_budget(self) -> int | None:
-        from effgrasp.data.cache import memory_budget
+    def _share_cache(self, reader: Dataset) -> Dataset:
+        """Give ``reader`` the module's one decoded-array cache: one ``cache_max_gb`` budget per process for the
+        train, eval, test and mix readers together (`effgrasp.data.cache`)."""
+        if self._array_cache is None:
+            from effgrasp.data.cache import ArrayCache, memory_budget
 
-        return memory_budget(self.cache_max_gb, self.num_workers) if self.cache == "memory" else None
+            budget = memory_budget(self.cache_max_gb, self.num_workers) if self.cache == "memory" else None
+            self._array_cache = ArrayCache(self.cache, self.cache_dir, max_bytes=budget)
+        if hasattr(reader, "use_cache"):
+            reader.use_cache(self._array_cache)
+        return reader
 
     def _dataset(self, augment: bool) -> Dataset:
         if augment not in self._datasets:
-            self._datasets[augment] = self.dataset_factory(
+            self._datasets[augment] = self._share_cache(self.dataset_factory(
                 root=self.root,
                 modality=self.modality,
                 output_size=self.output_size,
@@ -237,14 +245,10 @@ class GraspDataModule(L.LightningDataModule):
                 augment=augment,
                 cache=self.cache,
                 cache_dir=self.cache_dir,
-                cache_max_bytes=self._cache_budget(),
                 seed=self.seed,
                 photometric=self.photometric and augment,
                 depth_norm=self.depth_norm,
-            )
-            other = self._datasets.get(not augment)
-            if other is not None and hasattr(other, "cache"):
-                self._datasets[augment].cache = other.cache  # one decoded-array cache for both readers
+            ))
         return self._datasets[augment]
 
     @property
@@ -258,7 +262,7 @@ class GraspDataModule(L.LightningDataModule):
         if self.test_root is None or self.split == "all":
             return self.eval_dataset
         if self._test_dataset is None:
-            self._test_dataset = self.dataset_factory(
+            self._test_dataset = self._share_cache(self.dataset_factory(
                 root=self.test_root,
                 modality=self.modality,
                 output_size=self.output_size,
@@ -266,11 +270,10 @@ class GraspDataModule(L.LightningDataModule):
                 augment=False,
                 cache=self.cache,
                 cache_dir=self.cache_dir,
-                cache_max_bytes=self._cache_budget(),
                 seed=self.seed,
                 photometric=False,
                 depth_norm=self.depth_norm,
-            )
+            ))
         return self._test_dataset
 
     @property
@@ -279,10 +282,10 @@ class GraspDataModule(L.LightningDataModule):
         if self._mix_dataset is None:
             from effgrasp.data.jacquard import JacquardDataset
 
-            self._mix_dataset = JacquardDataset(
+            self._mix_dataset = self._share_cache(JacquardDataset(
                 root=self.mix_root, output_size=self.output_size, modality=self.modality,
                 representation=self.representation, augment=True, cache=self.cache, cache_dir=self.cache_dir,
-                cache_max_bytes=self._cache_budget(), seed=self.seed, depth=self.mix_depth, photometric=self.photometric, depth_norm=self.depth_norm)
+                seed=self.seed, depth=self.mix_depth, photometric=self.photometric, depth_norm=self.depth_norm))
         return self._mix_dataset
 
     @property
