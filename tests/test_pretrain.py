@@ -16,22 +16,22 @@ import numpy as np
 import pytest
 import torch
 
-from effgrasp import pretrain
+from effgrasp import pretrain, pretrain_card
 from effgrasp.synth.randomize import Randomization, draw
 
 
 def test_card_block_replaces_only_itself(tmp_path: Path) -> None:
     card = tmp_path / "README.md"
     card.write_text("# Weights\n\nHand-written figures: 52 %.\n")
-    pretrain.write_card_block(card, "generated A")
-    pretrain.write_card_block(card, "generated B\nsecond line")
+    pretrain_card.write_card_block(card, "generated A")
+    pretrain_card.write_card_block(card, "generated B\nsecond line")
     text = card.read_text()
     assert text.startswith("# Weights\n\nHand-written figures: 52 %.\n")
-    assert "generated A" not in text and text.count(pretrain.CARD_BEGIN) == 1
-    assert f"{pretrain.CARD_BEGIN}\ngenerated B\nsecond line\n{pretrain.CARD_END}\n" in text
+    assert "generated A" not in text and text.count(pretrain_card.CARD_BEGIN) == 1
+    assert f"{pretrain_card.CARD_BEGIN}\ngenerated B\nsecond line\n{pretrain_card.CARD_END}\n" in text
     (tmp_path / "new.md").unlink(missing_ok=True)
-    pretrain.write_card_block(tmp_path / "new.md", "only")
-    assert (tmp_path / "new.md").read_text() == f"{pretrain.CARD_BEGIN}\nonly\n{pretrain.CARD_END}\n"
+    pretrain_card.write_card_block(tmp_path / "new.md", "only")
+    assert (tmp_path / "new.md").read_text() == f"{pretrain_card.CARD_BEGIN}\nonly\n{pretrain_card.CARD_END}\n"
 
 
 def test_default_output_is_not_the_shipped_weights_folder() -> None:
@@ -73,7 +73,7 @@ def test_tiny_pretraining_writes_then_reuses_its_run_and_refuses_other_settings(
     assert (run_dir / "metrics.json").stat().st_mtime_ns == stamp
     assert again[0]["metrics"] == first[0]["metrics"]
     card = (tmp_path / "w" / "README.md").read_text()
-    assert pretrain.CARD_BEGIN in card and "data.depth_norm=mean" in card
+    assert pretrain_card.CARD_BEGIN in card and "data.depth_norm=mean" in card
     assert "no real image was used" in card and "chosen on **val**" in card and "of the val choice" not in card
     outputs = {p: p.stat().st_mtime_ns for p in (tmp_path / "w").iterdir()}
     other = tiny_argv(tmp_path, "--depth-norm", "table", "--output-size", "72")
@@ -137,7 +137,7 @@ def _drawn_shares(ranges: Randomization, count: int = 4000) -> dict[str, float]:
 def test_the_card_quotes_the_randomisation_it_was_drawn_from(ranges: Randomization) -> None:
     """The card's shares are the ranges' own, and agree with 4,000 draws: by default a finite table in 70 % of
     the scenes, a wall in 49 % and floor clutter in 56 % of all (the card used to say 70 % for all three)."""
-    text = pretrain.randomization_summary(ranges)
+    text = pretrain_card.randomization_summary(ranges)
     shares = _drawn_shares(ranges)
 
     def quoted(pattern: str) -> list[float]:
@@ -156,16 +156,16 @@ def test_the_card_quotes_the_randomisation_it_was_drawn_from(ranges: Randomizati
                         (kinect, "kinect"), (stereo, "stereo"), (range_depth, "range")):
         assert abs(stated - shares[key]) < 0.03, (key, stated, shares[key])
     args = pretrain.parse(["--modalities", "d"])
-    assert text in pretrain.model_card(args, [], 0.0, "python -m effgrasp.pretrain", ranges)
+    assert text in pretrain_card.model_card(args, [], 0.0, "python -m effgrasp.pretrain", ranges)
 
 
 def test_the_cards_use_lines_name_only_the_files_written() -> None:
     """A ``--modalities d`` run writes ``<out>/<model>-d.ckpt`` only: no ``weights/`` path, no ``-rgbd`` file."""
     out = Path("outputs/pretrain/weights")
-    lines = pretrain.use_lines(out, [{"file": "effgrasp_half-d.ckpt", "modality": "d"}])
+    lines = pretrain_card.use_lines(out, [{"file": "effgrasp_half-d.ckpt", "modality": "d"}])
     assert all(f"={out / 'effgrasp_half-d.ckpt'} " in line for line in lines) and len(lines) == 3
     assert "rgb=" not in lines[0] and "depth=DEPTH.png" in lines[0]
-    both = pretrain.use_lines(out, [{"file": "m-d.ckpt", "modality": "d"}, {"file": "m-rgbd.ckpt", "modality": "rgbd"}])
+    both = pretrain_card.use_lines(out, [{"file": "m-d.ckpt", "modality": "d"}, {"file": "m-rgbd.ckpt", "modality": "rgbd"}])
     assert "rgb=RGB.png depth=DEPTH.png" in both[3] and not any("rgbd" in line for line in both[:3])
 
 
