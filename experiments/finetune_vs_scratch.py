@@ -9,8 +9,9 @@ side, one intra-op thread each, with the same data, seed and wall-clock budget (
 checkpoint on val and tests it once (what ``effgrasp-train`` does); the label-free centre crop and the exact
 rectangle metric are the data config's defaults.
 
-A run whose ``metrics.json`` exists under ``--work/<arm>/fold<F>/`` is reused, so an interrupted sweep continues
-(an unfinished one starts again from nothing).  Writes ``--work/finetune_vs_scratch.json`` and ``.md``: per fold
+A finished run under ``--work/<arm>/fold<F>/`` is reused when it was made with the same settings, so an
+interrupted sweep continues (an unfinished one starts again from nothing); one made with other settings is
+refused in one line naming what differs, and the first failing run stops the sweep (`experiments.five_folds`).  Writes ``--work/finetune_vs_scratch.json`` and ``.md``: per fold
 and arm val and test top-1 with their image counts, and the pooled test figure over the folds run (each image of
 the dataset is a test image in exactly one fold, so all five folds test every image once).
 

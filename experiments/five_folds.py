@@ -9,8 +9,16 @@ overrides, ``--budget-min`` minutes of wall clock: Lightning's ``max_time``), ``
 ``--threads`` intra-op threads each, fold by fold so that the arms of a fold run side by side under the same
 load.  Each run selects its checkpoint on val and tests it once on its fold (``predictions.csv``); with
 ``--jacquard`` that checkpoint is then evaluated zero-shot on every Jacquard view with either depth file
-(``effgrasp-eval split=all``, fp32).  A run with a ``metrics.json`` is reused; one without (interrupted) is
-started again from nothing, so that no run gets more than its budget.
+(``effgrasp-eval split=all``, fp32).
+
+Each run folder records the settings that made it before the run starts (`effgrasp.run_record`: the
+``effgrasp-train`` overrides, which hold the arm's, ``--common``, ``--budget-min``, ``--output-size``, the fold
+and the seed, plus ``--threads`` and ``--parallel``, which decide how many epochs the budget buys; each Jacquard
+evaluation its ``effgrasp-eval`` overrides).  A finished run is reused only under the settings it was made with:
+any other is refused before any job starts, in one line naming what differs (remove the folder, or pass another
+``--work``).  A run without a finished ``metrics.json`` (interrupted, failed) is started again from nothing, so
+that no run gets more than its budget.  The first job that fails ends the sweep: the jobs running beside it are
+stopped (they start again from nothing next time) and no further job starts.
 
 Writes ``<work>/five_folds.{md,json}``: per arm the pooled test top-1 over the folds (each image of the dataset is
 a test image in exactly one fold) with its Wilson interval, the Jacquard figures pooled over the five checkpoints
@@ -32,7 +40,14 @@ import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from effgrasp.run_record import check_run_record, write_run_record
+
 JACQUARD_DEPTHS = {"perfect": [], "stereo": ["data.dataset.depth=stereo"]}  # the eval overrides of each
+REMEDY = "remove it, or pass another --work"  # how a refused run folder is dealt with
+
+
+class JobFailedError(RuntimeError):
+    """A job of the sweep ended with a non-zero status; the message names it and its log."""
 
 
 def run_dir(args: argparse.Namespace, arm: str, fold: int) -> Path:
@@ -40,22 +55,38 @@ def run_dir(args: argparse.Namespace, arm: str, fold: int) -> Path:
     return args.work / arm / f"fold{fold}"
 
 
-def train_command(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[str]:
-    """The ``effgrasp-train`` command line of one arm (its overrides) on one fold."""
+def train_overrides(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[str]:
+    """The ``effgrasp-train`` overrides of one arm (its overrides) on one fold, into ``folder``."""
     from effgrasp.train import trainer_max_time
 
-    return [sys.executable, "-m", "effgrasp.train", f"data={args.data}", f"data.root={args.root}",
-            "data.split=object", f"data.fold={fold}", f"model={args.model}", f"data.output_size={args.output_size}",
+    return [f"data={args.data}", f"data.root={args.root}", "data.split=object", f"data.fold={fold}", f"model={args.model}", f"data.output_size={args.output_size}",
             f"trainer.max_epochs={args.max_epochs}", f"++trainer.max_time={trainer_max_time(args.budget_min)}",
             "trainer.enable_progress_bar=false", "~callbacks.progress_bar", "trainer.enable_model_summary=false",
             f"seed={args.seed}", f"paths.output_dir={folder}", *args.common, *arm]
 
 
+def train_command(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[str]:
+    """The ``effgrasp-train`` command line of one arm (its overrides) on one fold."""
+    return [sys.executable, "-m", "effgrasp.train", *train_overrides(arm, fold, args, folder)]
+
+
+def run_settings(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[str]:
+    """What a training run records and is reused for: its overrides, and this tool's threads and runs at a time
+    (with a wall-clock budget they decide how many epochs it trains)."""
+    return [*train_overrides(arm, fold, args, folder), f"five_folds.threads={args.threads}",
+            f"five_folds.parallel={args.parallel}"]
+
+
+def eval_overrides(overrides: list[str], args: argparse.Namespace, out: Path) -> list[str]:
+    """The ``effgrasp-eval`` overrides of a Jacquard column but the checkpoint (what its folder records: the
+    checkpoint is the one the run it sits in chose, and a run trained again starts from an empty folder)."""
+    return ["data=jacquard", f"data.root={args.jacquard}", "split=all", "trainer.precision=32-true",
+            "trainer.enable_progress_bar=false", f"paths.output_dir={out}", *overrides]
+
+
 def eval_command(checkpoint: str, overrides: list[str], args: argparse.Namespace, out: Path) -> list[str]:
     """``effgrasp-eval split=all`` of ``checkpoint`` on the Jacquard views (fp32)."""
-    return [sys.executable, "-m", "effgrasp.eval", f"ckpt_path={checkpoint}", "data=jacquard",
-            f"data.root={args.jacquard}", "split=all", "trainer.precision=32-true", "trainer.enable_progress_bar=false",
-            f"paths.output_dir={out}", *overrides]
+    return [sys.executable, "-m", "effgrasp.eval", f"ckpt_path={checkpoint}", *eval_overrides(overrides, args, out)]
 
 
 class Step(NamedTuple):
@@ -67,14 +98,21 @@ class Step(NamedTuple):
 
 
 def job_script(arm: list[str], fold: int, args: argparse.Namespace, folder: Path) -> list[Step]:
-    """The steps of one job: the training run (unless finished), then its Jacquard evaluations (unless done)."""
+    """The steps of one job: the training run (unless finished), then its Jacquard evaluations (unless done, or
+    the run is trained again).  A finished run or evaluation made with other settings than these is refused
+    (`effgrasp.run_record.check_run_record`: one-line `effgrasp.errors.RunDirError`)."""
+    from effgrasp.checks import finished_metrics
+
     steps = []
-    if not (folder / "metrics.json").is_file():
-        shutil.rmtree(folder, ignore_errors=True)  # an interrupted run starts again: no run exceeds its budget
+    if finished_metrics(folder) is None:
         steps.append(Step("train", train_command(arm, fold, args, folder)))
-    for name in jacquard_columns(args):
-        if not (folder / name / "metrics.json").is_file():
+    else:
+        check_run_record(folder, run_settings(arm, fold, args, folder), remedy=REMEDY)
+    for name, overrides in jacquard_columns(args).items():
+        if steps or finished_metrics(folder / name) is None:
             steps.append(Step("eval", name))
+        else:
+            check_run_record(folder / name, eval_overrides(overrides, args, folder / name), remedy=REMEDY)
     return steps
 
 
@@ -85,20 +123,49 @@ def jacquard_columns(args: argparse.Namespace) -> dict[str, list[str]]:
     return {f"jacquard_{depth}": JACQUARD_DEPTHS[depth] for depth in args.jacquard_depths}
 
 
+def plan_jobs(args: argparse.Namespace) -> dict[tuple[int, str], list[Step]]:
+    """``(fold, arm) -> steps`` of every job, fold-major; every finished run's settings are checked here, before
+    any job starts (:func:`job_script`)."""
+    return {(fold, name): job_script(args.arms[name], fold, args, run_dir(args, name, fold))
+            for fold in args.folds for name in args.arms}
+
+
+def stop(running: list[tuple[subprocess.Popen, Any, tuple[int, str], list[Step]]]) -> None:
+    """End the running jobs (SIGTERM, SIGKILL after 30 s) and close their logs."""
+    for process, *_ in running:
+        if process.poll() is None:
+            process.terminate()
+    for process, log, *_ in running:
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        log.close()
+    running.clear()
+
+
 def run_jobs(args: argparse.Namespace) -> None:
-    """Every (fold, arm) job, ``--parallel`` at a time, fold-major."""
+    """Every (fold, arm) job, ``--parallel`` at a time, fold-major (see the module doc: the record of each run,
+    the refusal of other settings, the end of the sweep at the first failed job)."""
     env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads),
                PYTHONWARNINGS="ignore")
-    pending = [(fold, name) for fold in args.folds for name in args.arms]
+    jobs = plan_jobs(args)
+    pending = [key for key, steps in jobs.items() if steps]
     running: list[tuple[subprocess.Popen, Any, tuple[int, str], list[Step]]] = []
 
     def start(fold: int, name: str, commands: list[Step]) -> None:
         folder = run_dir(args, name, fold)
         step = commands.pop(0)
         command = step.value
-        if step.kind == "eval":
+        if step.kind == "train":  # an interrupted run starts again from nothing: no run exceeds its budget
+            shutil.rmtree(folder, ignore_errors=True)
+            write_run_record(folder, run_settings(args.arms[name], fold, args, folder))
+        else:
             checkpoint = json.loads((folder / "metrics.json").read_text())["checkpoint"]
-            command = eval_command(checkpoint, jacquard_columns(args)[step.value], args, folder / step.value)
+            overrides = jacquard_columns(args)[step.value]
+            command = eval_command(checkpoint, overrides, args, folder / step.value)
+            write_run_record(folder / step.value, eval_overrides(overrides, args, folder / step.value))
         folder.mkdir(parents=True, exist_ok=True)
         log = open(folder / "jobs.log", "a")  # noqa: SIM115 - closed when the process ends
         log.write(" ".join(command) + "\n")
@@ -106,24 +173,26 @@ def run_jobs(args: argparse.Namespace) -> None:
         running.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log,
                         (fold, name), commands))
 
-    while pending or running:
-        while pending and len(running) < args.parallel:
-            fold, name = pending.pop(0)
-            commands = job_script(args.arms[name], fold, args, run_dir(args, name, fold))
-            if commands:
-                start(fold, name, commands)
-        time.sleep(2)
-        for entry in list(running):
-            process, log, (fold, name), commands = entry
-            if process.poll() is None:
-                continue
-            running.remove(entry)
-            log.close()
-            if process.returncode:
-                raise RuntimeError(f"{name} fold {fold}: rc {process.returncode}; see "
-                                   f"{args.work / name / f'fold{fold}' / 'jobs.log'}")
-            if commands:
-                start(fold, name, commands)
+    try:
+        while pending or running:
+            while pending and len(running) < args.parallel:
+                fold, name = pending.pop(0)
+                start(fold, name, jobs[fold, name])
+            time.sleep(2)
+            for entry in list(running):
+                process, log, (fold, name), commands = entry
+                if process.poll() is None:
+                    continue
+                running.remove(entry)
+                log.close()
+                if process.returncode:
+                    raise JobFailedError(f"{name} fold {fold}: rc {process.returncode}; see "
+                                         f"{run_dir(args, name, fold) / 'jobs.log'} (the sweep stopped: "
+                                         f"{len(running)} running job(s) ended, {len(pending)} not started)")
+                if commands:
+                    start(fold, name, commands)
+    finally:
+        stop(running)  # after a failed job, an interrupt or any error: no job is left running
 
 
 def epochs_run(folder: Path) -> int | None:
@@ -239,6 +308,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--work", type=Path, default=Path("outputs/five_folds"))
     parser.add_argument("--report-only", action="store_true", help="only write the report of finished runs")
     args = parser.parse_args(argv)
+    names = [spec[0] for spec in args.arm]
+    for name in names:
+        if names.count(name) > 1:
+            parser.error(f"--arm {name}: given twice; each arm needs its own name (its runs are --work/NAME)")
     args.arms = {spec[0]: spec[1:] for spec in args.arm}
     for pair in args.compare:
         if pair.count(":") != 1 or any(side not in args.arms for side in pair.split(":")):
@@ -251,10 +324,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
-    if not args.report_only:
+    if args.report_only:
+        plan_jobs(args)  # refuses finished runs of other settings here too
+    else:
         run_jobs(args)
     return report(args)
 
 
+def cli(argv: list[str] | None = None) -> None:
+    """``python -m experiments.five_folds``: a refused run folder, bad input or a failed job end with one line
+    ``five_folds: error: ...`` and exit status 2."""
+    from effgrasp.errors import USER_ERRORS
+
+    try:
+        main(argv)
+    except (JobFailedError, *USER_ERRORS) as err:
+        print(f"five_folds: error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    main()
+    cli()
