@@ -4,13 +4,15 @@ how often int8's top-1 grasp is fp32's.
 
     .venv/bin/python -m experiments.int8_accuracy weights/effgrasp_lite-d.ckpt \\
         --cornell ../shared/data/cornell --jacquard ../shared/data/jacquard [--synthetic DIR | --synthetic-scenes 200] \\
-        [--runtimes onnxruntime,openvino] [--views tabletop,randomized] [--fp32-layers none] [--out DIR]
+        [--runtimes onnxruntime,openvino] [--views tabletop,randomized] [--fp32-layers none] [--out DIR] [--regenerate]
 
 Images: every one of each dataset read as ``effgrasp-eval split=all`` reads it (`eval_items`: the checkpoint's
 input settings over ``data=<dataset>``, the eval crop, no augmentation): Cornell (its depth), Jacquard with the
 perfect and with the stereo depth (reported apart: they are the same 23 scenes), and synthetic test scenes
 (``--synthetic DIR``, default ``--synthetic-scenes`` randomised scenes of the unseen *test* object family,
-seed `SYNTHETIC_SEED`, generated under ``<out>/synthetic-test``, stereo depth).
+seed `SYNTHETIC_SEED`, generated under ``<out>/synthetic-test`` and reused from there, stereo depth; a folder
+there that holds other scenes is refused in one line, and replaced only with ``--regenerate``:
+`effgrasp.synth.generate.ensure_scenes`).
 
 Networks: ``fp32`` the eager net in fp32; ``<runtime> int8 (<view>)`` the checkpoint quantised as
 `effgrasp.detector.GraspDetector` quantises it for ``precision="int8"`` (`effgrasp.runtime.net_session`; the
@@ -217,6 +219,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--fp32-layers", default=None, help="comma-separated node-name patterns kept fp32, 'none' "
                                                              "for all int8 (default: effgrasp.runtime.FP32_LAYERS)")
     parser.add_argument("--out", type=Path, default=Path("outputs/int8_accuracy"))
+    parser.add_argument("--regenerate", action="store_true",
+                        help="replace the scenes of <out>/synthetic-test when they are not the built-in set")
     return parser.parse_args(argv)
 
 
@@ -229,8 +233,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         from effgrasp.synth.generate import ensure_scenes
 
         synthetic = args.out / "synthetic-test"
-        ensure_scenes(synthetic, args.synthetic_scenes, regenerate=True, res=300, seed=SYNTHETIC_SEED, objects="test",
-                      randomize=True, progress=False)
+        ensure_scenes(synthetic, args.synthetic_scenes, regenerate=args.regenerate, res=300, seed=SYNTHETIC_SEED,
+                      objects="test", randomize=True, progress=False)
     views = [v.strip() for v in (args.views or runtime.CALIBRATION_VIEW).split(",") if v.strip()]
     runtimes = [r.strip() for r in args.runtimes.split(",") if r.strip()]
     sets = real_datasets(argparse.Namespace(cornell=args.cornell, jacquard=args.jacquard, synthetic=synthetic),
@@ -246,5 +250,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return record
 
 
+def cli(argv: list[str] | None = None) -> None:
+    """``python -m experiments.int8_accuracy``: bad input (a scene folder of another set, a missing checkpoint)
+    ends with one line ``int8_accuracy: error: ...`` and exit status 2."""
+    import sys
+
+    from effgrasp.errors import USER_ERRORS
+
+    try:
+        main(argv)
+    except USER_ERRORS as err:
+        print(f"int8_accuracy: error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    main()
+    cli()

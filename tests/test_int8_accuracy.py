@@ -56,3 +56,33 @@ def test_per_image_record_and_fp32_matches_eval(tmp_path, monkeypatch):
     evaluated = evaluate_all(ckpt, overrides, tmp_path / "eval")
     assert sum(result["per_image"]["fp32"]["correct"]) == evaluated["correct"] and evaluated["n"] == 6
     assert "int8 top-1 among fp32's top 5" in (tmp_path / "out" / "int8_accuracy.md").read_text()
+
+
+def test_scenes_under_out_are_replaced_only_with_regenerate(tmp_path, monkeypatch):
+    """``<out>/synthetic-test`` holding other scenes (a folder the user passed as --out) is refused in one line,
+    its scenes kept; ``--regenerate`` replaces them with the built-in set."""
+    import pytest
+
+    from effgrasp.errors import DatasetError
+    from effgrasp.synth.generate import MANIFEST, generate_scenes, scene_folders
+
+    theirs = tmp_path / "out" / "synthetic-test"
+    generate_scenes(theirs, 2, res=64, seed=9, objects="test", progress=False)
+    before = sorted(p.name for p in scene_folders(theirs))
+    argv = [str(tmp_path / "unused.ckpt"), "--synthetic-scenes", "2", "--out", str(tmp_path / "out")]
+    with pytest.raises(DatasetError, match="--regenerate") as refused:
+        int8_accuracy.main(argv)
+    assert str(theirs) in str(refused.value) and "\n" not in str(refused.value)
+    assert sorted(p.name for p in scene_folders(theirs)) == before and not (theirs / MANIFEST).exists()
+
+    class Measured(Exception):
+        pass
+
+    def measure(*args, **kwargs):
+        raise Measured
+
+    monkeypatch.setattr(int8_accuracy, "measure", measure)
+    with pytest.raises(Measured):
+        int8_accuracy.main([*argv, "--regenerate"])
+    manifest = json.loads((theirs / MANIFEST).read_text())
+    assert manifest["seed"] == int8_accuracy.SYNTHETIC_SEED and len(scene_folders(theirs)) == 2
