@@ -2,10 +2,12 @@
 
     effgrasp-compare A B [--names A_NAME B_NAME] [--out DIR] [--json] [--images]
     effgrasp-compare A1 A2 ... -- B1 B2 ...        # several seeds / folds: Ai is paired with Bi, then pooled
+    effgrasp-compare "runs/a*" "runs/b*"           # the same: each quoted glob one side, its matches sorted
 
 ``A`` and ``B`` are eval (or training) run folders holding a ``predictions.csv`` (`effgrasp.predictions`), or
-the files themselves; shell globs work, and a quoted glob is expanded here (sorted). Each pair must hold the
-same images (matched by ``path``), else a one-line error names the first image that differs.
+the files themselves; shell globs work (with ``--`` between the sides), and a quoted glob is expanded here
+(sorted), in either form. Each pair must hold the same images (matched by ``path``), else a one-line error
+names the first image that differs.
 
 For each pair and for the pool of all pairs (their 2 × 2 tables summed):
 
@@ -304,11 +306,16 @@ def discordant_lines(pair: Mapping[str, Any], names: tuple[str, str] = ("A", "B"
 
 def expand(arguments: Sequence[str]) -> list[str]:
     """Arguments with any glob pattern that names no file itself expanded (sorted); a pattern matching nothing
-    stays, so that its error names it."""
+    is an `InputError` naming it."""
     expanded: list[str] = []
     for argument in arguments:
-        matches = sorted(glob.glob(argument)) if glob.has_magic(argument) and not Path(argument).exists() else []
-        expanded.extend(matches or [argument])
+        if glob.has_magic(argument) and not Path(argument).exists():
+            matches = sorted(glob.glob(argument))
+            if not matches:
+                raise InputError(f"{argument}: matches no run folder or predictions file")
+            expanded.extend(matches)
+        else:
+            expanded.append(argument)
     return expanded
 
 
@@ -325,7 +332,8 @@ def _parser(positional: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    """``A B`` or ``A1 ... -- B1 ...``; the options anywhere (``--`` separates the A runs from the B runs)."""
+    """``A B`` or ``A1 ... -- B1 ...``; the options anywhere (``--`` separates the A runs from the B runs).
+    ``a`` and ``b``: each side's arguments as given (`main` expands their quoted globs, `expand`)."""
     argv = list(argv)
     right = None
     if "--" in argv:
@@ -336,13 +344,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     if right is None:
         if len(args.runs) != 2:
             parser.error(f"got {len(args.runs)} runs: give A B, or A1 A2 ... -- B1 B2 ...")
-        args.a, args.b = [args.runs[0]], [args.runs[1]]
+        args.a, args.b = args.runs[:1], args.runs[1:]
     else:
         more = _parser("b_runs", "the B runs").parse_args(right)
         for key in ("names", "out", "json", "images"):
             if getattr(more, key) is not None:
                 setattr(args, key, getattr(more, key))
-        args.a, args.b = expand(args.runs), expand(more.b_runs)
+        args.a, args.b = args.runs, more.b_runs
     args.names = tuple(args.names or ("A", "B"))
     args.json, args.images = bool(args.json), bool(args.images)
     return args
@@ -351,7 +359,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        result = compare_runs(args.a, args.b, images=args.images)
+        result = compare_runs(expand(args.a), expand(args.b), images=args.images)
     except USER_ERRORS as err:
         print(f"effgrasp-compare: error: {err}", file=sys.stderr)
         return 2

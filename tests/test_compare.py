@@ -123,6 +123,26 @@ def test_cli_writes_markdown_and_json_and_pools_pairs(tmp_path, capsys):
     assert single["pooled"]["n"] == 4 and single["names"] == ["A", "B"]
 
 
+def test_two_quoted_globs_pair_their_matches_like_the_separated_form(tmp_path, capsys):
+    """``effgrasp-compare "runs/*/finetune" "runs/*/scratch"`` (each side a quoted glob) pairs the sorted matches,
+    as ``A1 A2 -- B1 B2`` does; a side whose glob matches nothing is named in one line."""
+    for fold, (a, b) in {"fold0": ({"/x1": 1, "/x2": 1}, {"/x1": 0, "/x2": 1}),
+                         "fold1": ({"/y1": 1, "/y2": 0}, {"/y1": 0, "/y2": 0})}.items():
+        write_run(tmp_path / "runs" / fold / "finetune", a)
+        write_run(tmp_path / "runs" / fold / "scratch", b)
+    globs = [str(tmp_path / "runs" / "*" / "finetune"), str(tmp_path / "runs" / "*" / "scratch")]
+    assert main([*globs, "--json"]) == 0, capsys.readouterr().err
+    quoted = json.loads(capsys.readouterr().out)
+    assert main([globs[0], "--", globs[1], "--json"]) == 0
+    assert quoted == json.loads(capsys.readouterr().out)
+    assert [Path(p["a"]).parent.parent.name for p in quoted["pairs"]] == ["fold0", "fold1"]
+    assert {k: quoted["pooled"][k] for k in ("both", "only_a", "only_b", "neither")} == {
+        "both": 1, "only_a": 2, "only_b": 0, "neither": 1}
+    assert main([globs[0], str(tmp_path / "runs" / "*" / "missing")]) == 2
+    message = capsys.readouterr().err
+    assert "missing" in message and message.count("\n") == 1
+
+
 def test_short_names_drop_the_shared_folders():
     assert short_names(["o/ft/fold0/finetune/p.csv", "o/ft/fold1/finetune/p.csv"]) == ["fold0/finetune", "fold1/finetune"]
     assert short_names(["o/ft/fold0/finetune/p.csv"]) == ["finetune"]
