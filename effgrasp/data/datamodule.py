@@ -19,7 +19,8 @@ Splits (all deterministic given ``seed``):
   item made as the readers make it.
 
 Three datasets are built from the one ``dataset`` factory: a training one with ``augment=augment`` and
-two eval ones (``augment=False``) sharing nothing but the files.  Loaders draw keys ``(epoch, index)``
+two eval ones (``augment=False``), sharing the files and one decoded-array cache (one memory budget per process,
+`effgrasp.data.cache`).  Loaders draw keys ``(epoch, index)``
 from :class:`EpochSampler` so that augmentation is reproducible in any worker: Lightning calls
 ``set_epoch`` on the sampler every epoch.
 """
