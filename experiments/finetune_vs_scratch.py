@@ -186,5 +186,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return payload
 
 
+def cli(argv: list[str] | None = None) -> None:
+    """``python -m experiments.finetune_vs_scratch``: a refused run folder, bad input or a failed run end with one
+    line ``finetune_vs_scratch: error: ...`` and exit status 2."""
+    import sys
+
+    from effgrasp.errors import USER_ERRORS
+
+    try:
+        main(argv)
+    except (five_folds.JobFailedError, *USER_ERRORS) as err:
+        print(f"finetune_vs_scratch: error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    main()
+    cli()

@@ -175,3 +175,21 @@ def test_a_failing_job_stops_the_others_and_starts_no_more(tmp_path, monkeypatch
             if process.poll() is None:
                 process.kill()
                 process.wait()
+
+
+def test_a_run_of_before_the_record_is_judged_by_its_metrics_and_refused_in_one_line(tmp_path, capsys):
+    """A finished run without ``run_record.json`` (made before it existed) is judged by its ``metrics.json``'s
+    overrides, which lack --threads / --parallel: its settings are not all known, so it is refused; the command
+    line says so in one line, exit status 2."""
+    folder = tmp_path / "work" / "d" / "fold0"
+    argv = ["--root", str(tmp_path), "--folds", "0", "--work", str(tmp_path / "work"), "--arm", "d", "data.modality=d"]
+    args = five_folds.parse_args(argv)
+    folder.mkdir(parents=True)
+    (folder / "metrics.json").write_text(json.dumps(
+        {"overrides": five_folds.train_overrides(args.arms["d"], 0, args, folder)}))
+    with pytest.raises(SystemExit) as exited:
+        five_folds.cli(argv)
+    err = capsys.readouterr().err
+    assert exited.value.code == 2 and err.count("\n") == 1
+    assert err.startswith(f"five_folds: error: run folder {folder} was made with other settings ")
+    assert "five_folds.threads: (unset) -> 1" in err and (folder / "metrics.json").is_file()
