@@ -278,11 +278,14 @@ PROBE = textwrap.dedent("""
 """)
 
 
-def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [0, 1])
+def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_root: Path, tmp_path: Path,
+                                                                      workers: int) -> None:
     """Train from shards, ``last.ckpt`` every 2 steps (5 steps an epoch), SIGKILL after step 7 (mid-epoch 1, one
     step after the checkpoint at step 6), resume with ``ckpt_path=last``: the resumed run trains steps 7-10 on
     exactly the batches the uninterrupted run drew there (litdata's loader state in the checkpoint), so no
-    sample is replayed or skipped, and ends with the same weights."""
+    sample is replayed or skipped, and ends with the same weights; in the main process or one persistent worker
+    (the state reaches the worker)."""
     write_shards({"root": JacquardDataset(synthetic_root / "train", output_size=64, modality="d", augment=True,
                                           cache=None)}, tmp_path / "shards", num_workers=1, progress=False)
     (tmp_path / "shard_probe.py").write_text(PROBE)
@@ -293,7 +296,7 @@ def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_
             "data.val_fraction=0.09", "data.n_folds=12", "model=effgrasp_lite", "trainer.max_epochs=2",
             "~callbacks.progress_bar", "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
             "logger=csv", "seed=3", "++callbacks.last_checkpoint.every_n_train_steps=2",
-            "+callbacks.record._target_=shard_probe.Record", "test=false"]
+            "+callbacks.record._target_=shard_probe.Record", "test=false", f"data.num_workers={workers}"]
 
     def start(name: str, *extra: str) -> subprocess.Popen:
         record = tmp_path / f"{name}.jsonl"

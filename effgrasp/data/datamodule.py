@@ -341,9 +341,7 @@ class GraspDataModule(L.LightningDataModule):
 
     def _shard_loader(self, part: str, training: bool) -> DataLoader:
         """The streaming loader of ``part`` (see the module doc); an empty part gets an empty loader."""
-        from litdata import StreamingDataLoader
-
-        from effgrasp.data.shards import ShardDataset
+        from effgrasp.data.shards import ShardDataset, ShardLoader
         from effgrasp.data.transforms import SampleTransform
 
         indices = self.indices[part]
@@ -357,9 +355,14 @@ class GraspDataModule(L.LightningDataModule):
         dataset = ShardDataset(Path(self.shards) / folder, indices, transform, self._representation(),
                                self.modality, self.depth_norm, augment, shuffle=training, seed=self.seed,
                                drop_last=None if training else False)
-        return StreamingDataLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers,
-                                   collate_fn=collate_grasps, pin_memory=self._pin_memory(),
-                                   persistent_workers=self.num_workers > 0)
+        return ShardLoader(dataset, batch_size=self.batch_size, num_workers=self.num_workers,
+                           collate_fn=collate_grasps, pin_memory=self._pin_memory(),
+                           persistent_workers=self.num_workers > 0, epoch=self._trainer_epoch)
+
+    def _trainer_epoch(self) -> int | None:
+        """The epoch the trainer is in (the file readers' sampler gets it from Lightning); None without one."""
+        trainer = getattr(self, "trainer", None)
+        return None if trainer is None else int(trainer.current_epoch)
 
     def _representation(self):
         if self.representation is None:

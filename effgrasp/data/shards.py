@@ -33,9 +33,19 @@ Writing into a folder whose record differs is refused with one line naming the f
 :func:`effgrasp.data.datamodule.split_indices` over the stored object ids as the file readers, so no source file
 is listed) become the dataset's region of interest (``litdata``'s ``subset_dataset``); litdata shuffles by
 chunk and within it, deals the chunks to DDP ranks and loader workers, and keeps the loader's state for a
-mid-epoch resume (``StreamingDataLoader``).  Each item is then made as the file reader makes it: train items by
-`SampleTransform.augment_canvas` seeded by ``(seed, epoch, index)``, eval items by
+mid-epoch resume (:class:`ShardLoader`, a ``StreamingDataLoader``).  Each item is then made as the file reader
+makes it: train items by `SampleTransform.augment_canvas` seeded by ``(seed, epoch, index)``, eval items by
 `SampleTransform.eval_from_canvas`, targets by the same encoder (`effgrasp.data.base.grasp_item`).
+
+**The epoch** is the model's, as for the file readers (whose keys ``(epoch, index)`` carry the epoch Lightning
+gives their sampler): `GraspDataModule` gives the train loader the trainer's ``current_epoch`` ``e``, which
+:class:`ShardLoader` writes, when an iteration starts, into memory its dataset shares with the loader's workers;
+each worker reads it when it starts iterating, so epoch ``e`` draws litdata's order of its epoch ``e + 1``
+(litdata counts from 1) and the augmentation of epoch ``e`` with any number of (persistent) workers and however
+early the epoch stops (``limit_train_batches``, ``max_steps``).  litdata alone moves a persistent worker's epoch
+on only when the worker runs out of samples: a fit whose epochs stop early trained on epoch 0's subset and
+augmentation every epoch.  A resume state (``load_state_dict``: Lightning's ``last.ckpt``) applies to the first
+iteration after it is loaded, in every worker; outside a trainer an iteration counts as the next epoch.
 """
 
 from __future__ import annotations
@@ -45,7 +55,7 @@ import hashlib
 import json
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -393,6 +403,26 @@ class ShardDataset(_streaming_base()):  # type: ignore[misc]
         self.modality = modality
         self.depth_norm = depth_norm
         self.augment = bool(augment)
+        # [litdata's epoch (from 1; 0: none given), 1 when that iteration resumes a loaded state]: written by
+        # ShardLoader in the main process, read by each worker when it starts iterating (shared memory)
+        self.schedule = torch.zeros(2, dtype=torch.int64).share_memory_()
+
+    def set_epoch(self, current_epoch: int) -> None:
+        """litdata's loader passes its own count here (main process); the epoch :class:`ShardLoader` scheduled
+        wins, and is what the loader's ``state_dict`` records."""
+        scheduled = int(self.schedule[0])
+        if scheduled:
+            self.current_epoch = scheduled
+        else:
+            super().set_epoch(current_epoch)
+
+    def __iter__(self) -> ShardDataset:
+        epoch, resume = (int(v) for v in self.schedule.tolist())
+        if epoch:
+            if not resume:
+                self.reset_state_dict()  # a worker keeps the state it was started with: it applies once
+            self.current_epoch = epoch  # (a resumed state's epoch replaces it)
+        return super().__iter__()
 
     def __getitem__(self, index: Any) -> dict:
         stored = super().__getitem__(index)
@@ -410,3 +440,42 @@ class ShardDataset(_streaming_base()):  # type: ignore[misc]
         meta = json.loads(stored["meta"])
         return grasp_item(warped, self.representation, self.modality, self.depth_norm, index, meta["path"],
                           meta["object_id"])
+
+
+def _loader_base() -> type:
+    from litdata import StreamingDataLoader
+
+    return StreamingDataLoader
+
+
+class ShardLoader(_loader_base()):  # type: ignore[misc]
+    """litdata's ``StreamingDataLoader`` of a :class:`ShardDataset` whose iterations follow the model's epoch
+    (see the module doc).
+
+    Args:
+        dataset: the part's `ShardDataset`.
+        epoch: the epoch the model is in (from 0), asked when an iteration starts (`GraspDataModule`: the
+            trainer's ``current_epoch``); ``None``, or a callable that returns None: the loader's count of its
+            iterations (a resumed one continues the epoch its state was saved in).
+        *args, **kwargs: ``StreamingDataLoader``'s (``batch_size``, ``num_workers``, ``persistent_workers``, ...).
+    """
+
+    def __init__(self, dataset: ShardDataset, *args: Any, epoch: Callable[[], int | None] | None = None,
+                 **kwargs: Any) -> None:
+        super().__init__(dataset, *args, **kwargs)
+        self.epoch_of = epoch
+        self._resume_pending = False
+
+    def load_state_dict(self, obj: dict[str, Any]) -> None:
+        super().load_state_dict(obj)
+        self._resume_pending = bool(self.restore)
+        self._iterator = None  # persistent workers already running hold no resume state: start new ones
+
+    def __iter__(self) -> Iterator[Any]:
+        resuming = bool(self.restore and self._resume_pending)
+        self._resume_pending = False
+        self.restore = resuming  # litdata keeps it after a resumed epoch stopped early: it would resume again
+        asked = None if self.epoch_of is None else self.epoch_of()
+        epoch = int(asked) if asked is not None else int(self.current_epoch) - int(resuming)
+        self.dataset.schedule.copy_(torch.tensor([epoch + 1, int(resuming)]))
+        yield from super().__iter__()
