@@ -89,9 +89,9 @@ def eager_fn(model: nn.Module, x: torch.Tensor, channels_last: bool) -> Callable
 
 
 def onnx_fn(model: nn.Module, x: torch.Tensor, threads: int) -> tuple[Callable[[], object], float]:
-    """ONNX Runtime forward of ``model`` in the session the detector runs (`effgrasp.runtime.onnx_session`:
+    """ONNX Runtime forward of ``model`` in the session the detector runs (`effgrasp.sessions.onnx_session`:
     the same export, options and no spinning threads), and its max |ort - eager| on ``x``."""
-    from effgrasp.runtime import onnx_session
+    from effgrasp.sessions import onnx_session
 
     session = onnx_session(model, x.shape[1], x.shape[-1], threads)
     feed = {"image": x.numpy()}

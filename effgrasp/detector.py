@@ -78,13 +78,13 @@ from effgrasp.runtime import (
     INT8_SUFFIX,
     check_runtime,
     file_sha256,
-    model_session,
     net_session,
     read_sidecar,
     sidecar_matches,
     synthetic_calibration,
     write_sidecar,
 )
+from effgrasp.sessions import model_session
 
 log = logging.getLogger("effgrasp.detector")
 

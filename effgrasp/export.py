@@ -43,15 +43,8 @@ from effgrasp.config import CONF_DIR, load_checkpoint, modality_channels, run_en
 from effgrasp.errors import ExportError, InputError
 from effgrasp.precision import inference_precision
 from effgrasp.representation import MAP_KEYS as OUTPUT_NAMES  # the graph's outputs, the maps' order
-from effgrasp.runtime import (
-    INT8_SUFFIX,
-    TupleOutputs,
-    check_runtime,
-    export_onnx,
-    gate_inputs,
-    ort_session,
-    sidecar_path,
-)
+from effgrasp.runtime import INT8_SUFFIX, check_runtime, gate_inputs, sidecar_path
+from effgrasp.sessions import TupleOutputs, export_onnx, ort_session
 
 log = logging.getLogger("effgrasp.export")
 
@@ -62,7 +55,7 @@ GATE_EVERY = 5  # every 5th calib frame is held back from the calibration for th
 def check_onnx(net: nn.Module, path: Path, in_channels: int, size: int, batch: int = 2,
                seed: int = 0, threads: int | None = None) -> float:
     """Largest |ONNX Runtime − eager| over the four maps for a random (batch, C, size, size) input (the ONNX
-    Runtime session with ``threads`` intra-op threads, `effgrasp.runtime.ort_session`)."""
+    Runtime session with ``threads`` intra-op threads, `effgrasp.sessions.ort_session`)."""
     generator = torch.Generator().manual_seed(seed)
     image = torch.randn(batch, in_channels, size, size, generator=generator)
     with torch.no_grad():

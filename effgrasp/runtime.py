@@ -1,25 +1,29 @@
-"""Where an exported grasp network runs on the CPU: ONNX Runtime and OpenVINO, fp32 and static int8.
+"""Which runtime and precision an exported grasp network runs at, and its static int8: calibration,
+quantisation and the quantised model's sidecar. The sessions themselves (the ONNX export, ONNX Runtime,
+OpenVINO) are `effgrasp.sessions`.
 
 Below the entry points: `effgrasp.export`, `effgrasp.predict` and `effgrasp.detector` import from here;
 this module imports none of them (nor Lightning).
 
-- ``runtime="onnxruntime"``, fp32: `onnx_session` (the net exported by `export_onnx` through a temporary
-  file; intra-op threads = torch's, one inter-op thread, no spinning threads).
+- ``runtime="onnxruntime"``, fp32: `effgrasp.sessions.onnx_session` (the net exported by
+  `effgrasp.sessions.export_onnx` through a temporary file; intra-op threads = torch's, one inter-op thread,
+  no spinning threads).
 - ``runtime="onnxruntime"``, int8: `quantize_onnxruntime`, ONNX Runtime's static QDQ quantisation (uint8
   activations, int8 per-channel weights, min/max calibration).
-- ``runtime="openvino"``, fp32 or int8: `openvino_session` of the ONNX graph, or of the graph quantised by
-  `quantize_openvino` (NNCF post-training quantisation, per-channel weights). OpenVINO and NNCF are the
-  ``effgrasp[int8]`` extra: without them this runtime is a one-line `InputError`.
+- ``runtime="openvino"``, fp32 or int8: `effgrasp.sessions.openvino_session` of the ONNX graph, or of the
+  graph quantised by `quantize_openvino` (NNCF post-training quantisation, per-channel weights). OpenVINO and
+  NNCF are the ``effgrasp[int8]`` extra: without them this runtime is a one-line `InputError`.
+- `net_session`: a net on either runtime at either precision (exported, quantised when int8, loaded).
 
 Both int8 paths calibrate on network inputs ``(N, C, S, S)`` float32: by default `synthetic_calibration`,
 a few hundred built-in randomised synthetic scenes of table-top views (`CALIBRATION_VIEW`: the table fills
 the view, as a camera over a work surface sees it; no floor or wall beyond a table edge, whose depth steps
 would set the activation ranges) read exactly as training reads them (the checkpoint's modality, size and
 depth normalisation, stereo depth); the layers named by `FP32_LAYERS` stay fp32. Every ONNX Runtime session
-and NNCF's calibration run on `thread_count` threads (torch's, which follow ``OMP_NUM_THREADS``).
-A quantised model is a file (``.onnx`` for ONNX Runtime, ``.xml`` + ``.bin`` for OpenVINO) with a JSON
-sidecar named after it (`sidecar_path`: ``net.onnx.json``; `write_sidecar` / `read_sidecar`) that holds what
-the detector needs to run it.
+and NNCF's calibration run on `effgrasp.sessions.thread_count` threads (torch's, which follow
+``OMP_NUM_THREADS``). A quantised model is a file (``.onnx`` for ONNX Runtime, ``.xml`` + ``.bin`` for
+OpenVINO) with a JSON sidecar named after it (`sidecar_path`: ``net.onnx.json``; `write_sidecar` /
+`read_sidecar`) that holds what the detector needs to run it.
 
 Every session is called as ``session(image)`` with ``image`` ``(B, C, S, S)`` float32 and returns
 ``{"q", "cos", "sin", "width"}``, each ``(B, 1, S, S)`` float32 numpy.
@@ -44,7 +48,17 @@ from torch import nn
 
 from effgrasp.errors import InputError
 from effgrasp.precision import INT8, inference_precision
-from effgrasp.representation import MAP_KEYS
+from effgrasp.sessions import (
+    OpenVinoMaps,
+    OrtMaps,
+    export_onnx,
+    model_session,
+    onnx_session,
+    openvino_session,
+    ort_options,
+    require_openvino,
+    thread_count,
+)
 
 log = logging.getLogger("effgrasp.runtime")
 
@@ -100,126 +114,6 @@ def check_runtime(runtime: str, precision: Any, device: str | torch.device = "cp
         raise InputError(f"runtime={runtime} runs fp32 on the CPU (precision 32-true) or int8: got device={device}, "
                          f"precision={precision} (use runtime=torch for these)")
     return "int8" if canonical == INT8 else "fp32"
-
-
-def require_openvino() -> Any:
-    """The ``openvino`` module, or a one-line `InputError` saying how to install it."""
-    try:
-        import openvino
-    except ImportError as err:
-        raise InputError("runtime=openvino needs the openvino package: pip install 'effgrasp[int8]' "
-                         "(or make install)") from err
-    return openvino
-
-
-# ----------------------------------------------------------------------------------------------- export
-
-
-class TupleOutputs(nn.Module):
-    """Wrap a grasp net so that it returns the four maps as a tuple in `MAP_KEYS` order."""
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        maps = self.net(image)
-        return tuple(maps[name] for name in MAP_KEYS)
-
-
-def export_onnx(net: nn.Module, out: Path, in_channels: int, size: int, opset: int = 17) -> None:
-    """Trace ``net`` at (1, C, size, size) and write ONNX with a dynamic batch axis to ``out``."""
-    wrapped = TupleOutputs(net).eval()
-    example = torch.zeros(1, in_channels, size, size)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    dynamic = {"image": {0: "batch"}, **{name: {0: "batch"} for name in MAP_KEYS}}
-    torch.onnx.export(wrapped, (example,), str(out), input_names=["image"], output_names=list(MAP_KEYS),
-                      dynamic_axes=dynamic, opset_version=opset, dynamo=False)
-
-
-# ----------------------------------------------------------------------------------------------- sessions
-
-
-def thread_count(threads: int | None = None) -> int:
-    """The intra-op threads of every session effgrasp runs (inference, calibration, checks): ``threads``, or
-    torch's current count (which follows ``OMP_NUM_THREADS``)."""
-    return int(threads or torch.get_num_threads())
-
-
-def ort_options(threads: int | None = None) -> Any:
-    """ONNX Runtime session options: ``threads`` intra-op threads (None: torch's), one inter-op thread, and no
-    busy-waiting of the threads after a run (they would take the CPU from the decoder that follows)."""
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = thread_count(threads)
-    options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return options
-
-
-def ort_session(path: str | Path, threads: int | None = None) -> Any:
-    """An ``onnxruntime.InferenceSession`` of the ONNX file ``path`` (fp32 or QDQ int8) with `ort_options`."""
-    import onnxruntime as ort
-
-    return ort.InferenceSession(str(path), ort_options(threads), providers=["CPUExecutionProvider"])
-
-
-def onnx_session(net: nn.Module, in_channels: int, size: int, threads: int | None = None) -> Any:
-    """An ONNX Runtime CPU session of ``net``, exported by `export_onnx` through a temporary file.
-
-    Args:
-        net: a grasp network (fp32 weights).
-        in_channels, size: the input ``(B, in_channels, size, size)`` it is traced at (B is dynamic).
-        threads: intra-op threads (None: torch's current ``torch.get_num_threads()``).
-    Returns:
-        an ``onnxruntime.InferenceSession``: ``session.run(list(MAP_KEYS), {"image": array})``.
-    """
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "net.onnx"
-        export_onnx(net, path, in_channels, size)
-        return ort_session(path, threads)
-
-
-class OrtMaps:
-    """``OrtMaps(session)(image)``: the four maps of an ONNX Runtime session as a dict of numpy arrays."""
-
-    def __init__(self, session: Any) -> None:
-        self.session = session
-
-    def __call__(self, image: np.ndarray) -> dict[str, np.ndarray]:
-        outputs = self.session.run(list(MAP_KEYS), {"image": np.ascontiguousarray(image, np.float32)})
-        return dict(zip(MAP_KEYS, outputs, strict=True))
-
-
-class OpenVinoMaps:
-    """``OpenVinoMaps(compiled)(image)``: the four maps of a compiled OpenVINO model as numpy arrays (copies:
-    the infer request reuses its buffers)."""
-
-    def __init__(self, compiled: Any) -> None:
-        self.request = compiled.create_infer_request()
-        self.outputs = [compiled.output(name) for name in MAP_KEYS]
-
-    def __call__(self, image: np.ndarray) -> dict[str, np.ndarray]:
-        results = self.request.infer({"image": np.ascontiguousarray(image, np.float32)})
-        return {name: np.array(results[port]) for name, port in zip(MAP_KEYS, self.outputs, strict=True)}
-
-
-def openvino_session(path: str | Path, threads: int | None = None) -> OpenVinoMaps:
-    """OpenVINO's CPU plugin running the model file ``path`` (ONNX, or an int8 ``.xml``), ``threads``
-    inference threads (None: torch's), latency hint, and f32 as the precision of whatever is not int8 (the
-    plugin would pick bf16 on a CPU with AMX: figures would then depend on the host)."""
-    ov = require_openvino()
-    config = {"INFERENCE_NUM_THREADS": thread_count(threads), "PERFORMANCE_HINT": "LATENCY",
-              "INFERENCE_PRECISION_HINT": "f32"}
-    return OpenVinoMaps(ov.Core().compile_model(str(path), "CPU", config))
-
-
-def model_session(path: str | Path, runtime: str, threads: int | None = None) -> OrtMaps | OpenVinoMaps:
-    """The session (`OrtMaps` or `OpenVinoMaps`) of a model file for ``runtime``."""
-    if runtime == "onnxruntime":
-        return OrtMaps(ort_session(path, threads))
-    return openvino_session(path, threads)
 
 
 # ----------------------------------------------------------------------------------------------- calibration

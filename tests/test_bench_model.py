@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-import effgrasp.runtime
+import effgrasp.sessions
 from effgrasp.models.baselines import GGCNN2
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_model.py"
@@ -21,17 +21,17 @@ def load_bench():
 
 
 def test_onnx_rows_time_the_session_the_detector_uses(monkeypatch):
-    """`onnx_fn` builds its session with `effgrasp.runtime.onnx_session` (the detector's: no spinning threads),
+    """`onnx_fn` builds its session with `effgrasp.sessions.onnx_session` (the detector's: no spinning threads),
     and what it times is that session's forward."""
     built = []
-    real = effgrasp.runtime.onnx_session
+    real = effgrasp.sessions.onnx_session
 
     def spy(net, in_channels, size, threads=None):
         built.append((in_channels, size, threads))
         built.append(real(net, in_channels, size, threads))
         return built[-1]
 
-    monkeypatch.setattr(effgrasp.runtime, "onnx_session", spy)
+    monkeypatch.setattr(effgrasp.sessions, "onnx_session", spy)
     torch.manual_seed(0)
     net = GGCNN2(in_channels=1).eval()
     run, error = load_bench().onnx_fn(net, torch.randn(1, 1, 32, 32), threads=1)

@@ -32,8 +32,8 @@ CONFIG_USES = {
 BACKENDS = {
     "imagecodecs": ("tifffile", "decodes Jacquard's LZW-compressed depth TIFFs",
                     "from effgrasp.data.files import read_depth_tiff; read_depth_tiff(Path(sys.argv[1]))"),
-    "onnx": ("torch", "torch.onnx.export (effgrasp/export.py) builds and writes the graph with it",
-             "from effgrasp.export import export_onnx; from effgrasp.models.baselines import GGCNN2; "
+    "onnx": ("torch", "torch.onnx.export (effgrasp/sessions.py) builds and writes the graph with it",
+             "from effgrasp.sessions import export_onnx; from effgrasp.models.baselines import GGCNN2; "
              "export_onnx(GGCNN2(in_channels=1).eval(), Path(sys.argv[1]).with_suffix('.onnx'), 1, 32)"),
 }
 

@@ -1,5 +1,5 @@
-"""effgrasp/runtime.py without training: the ONNX Runtime fp32 session's options, the runtime / precision /
-device rule, the sidecar format, and the one-line refusal when OpenVINO is absent."""
+"""effgrasp/runtime.py and effgrasp/sessions.py without training: the ONNX Runtime fp32 session's options,
+the runtime / precision / device rule, the sidecar format, and the one-line refusal when OpenVINO is absent."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from effgrasp import runtime
+from effgrasp import runtime, sessions
 from effgrasp.detector import GraspDetector
 from effgrasp.errors import ConfigError, InputError
 from effgrasp.models.baselines import GGCNN2
 from effgrasp.precision import inference_precision
+from effgrasp.representation import MAP_KEYS
 
 HAS_OPENVINO = importlib.util.find_spec("openvino") is not None and importlib.util.find_spec("nncf") is not None
 INFO = {"data": {"modality": "d", "output_size": 32}, "module": {"threshold": -10.0}, "pixel_scale_m": None}
@@ -31,15 +32,15 @@ def one_line(call) -> str:
 def test_onnx_session_has_no_spinning_threads_and_matches_eager():
     torch.manual_seed(0)
     net = GGCNN2(in_channels=1).eval()
-    session = runtime.onnx_session(net, 1, 32, threads=1)
+    session = sessions.onnx_session(net, 1, 32, threads=1)
     options = session.get_session_options()
     assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
     assert options.intra_op_num_threads == 1 and options.inter_op_num_threads == 1
     image = torch.randn(2, 1, 32, 32)
-    maps = runtime.OrtMaps(session)(image.numpy())
+    maps = sessions.OrtMaps(session)(image.numpy())
     with torch.no_grad():
         eager = net(image)
-    assert list(maps) == list(runtime.MAP_KEYS)
+    assert list(maps) == list(MAP_KEYS)
     for name, value in maps.items():
         assert value.shape == (2, 1, 32, 32)
         np.testing.assert_allclose(value, eager[name].numpy(), atol=1e-4)
@@ -129,7 +130,7 @@ def test_both_runtimes_exported_to_one_name_keep_their_own_sidecar(tmp_path):
     for runtime_name, suffix in runtime.INT8_SUFFIX.items():
         loaded = GraspDetector.from_checkpoint(tmp_path / f"net{suffix}")
         assert loaded.runtime == runtime_name
-        assert type(loaded.session) is (runtime.OrtMaps if runtime_name == "onnxruntime" else runtime.OpenVinoMaps)
+        assert type(loaded.session) is (sessions.OrtMaps if runtime_name == "onnxruntime" else sessions.OpenVinoMaps)
 
 
 def test_calibration_with_our_threads_gives_onnxruntimes_own_model(tmp_path):
@@ -142,7 +143,7 @@ def test_calibration_with_our_threads_gives_onnxruntimes_own_model(tmp_path):
     torch.manual_seed(0)
     net = GGCNN2(in_channels=1).eval()
     inputs = torch.randn(6, 1, 32, 32).numpy()
-    runtime.export_onnx(net, tmp_path / "net.onnx", 1, 32)
+    sessions.export_onnx(net, tmp_path / "net.onnx", 1, 32)
     ours = runtime.quantize_onnxruntime(tmp_path / "net.onnx", tmp_path / "ours.onnx", inputs, threads=1)
 
     class Reader(CalibrationDataReader):
@@ -198,7 +199,7 @@ def test_onnxruntime_quantisation_and_the_export_check_run_with_the_thread_count
 
     torch.manual_seed(0)
     net = GGCNN2(in_channels=1).eval()
-    runtime.export_onnx(net, tmp_path / "net.onnx", 1, 32)
+    sessions.export_onnx(net, tmp_path / "net.onnx", 1, 32)
     spy = SpySession(monkeypatch)
     runtime.quantize_onnxruntime(tmp_path / "net.onnx", tmp_path / "int8.onnx", torch.randn(3, 1, 32, 32).numpy(),
                                  threads=1)
@@ -224,6 +225,6 @@ def test_nncf_quantisation_runs_with_the_thread_count(monkeypatch, tmp_path):
     monkeypatch.setattr(ov.Core, "compile_model", spy)
     torch.manual_seed(0)
     net = GGCNN2(in_channels=1).eval()
-    runtime.export_onnx(net, tmp_path / "net.onnx", 1, 32)
+    sessions.export_onnx(net, tmp_path / "net.onnx", 1, 32)
     runtime.quantize_openvino(tmp_path / "net.onnx", tmp_path / "int8.xml", torch.randn(3, 1, 32, 32).numpy(), threads=1)
     assert compiled_threads and set(compiled_threads) == {1}
