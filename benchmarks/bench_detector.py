@@ -9,7 +9,7 @@ Each net runs with both detector runtimes, ``torch`` (eager, this hardware's def
 
 Stages, each the median over ``repeats`` frames after one warm-up frame (spread: inter-quartile range):
 
-- ``read``: `effgrasp.predict.read_rgb_input` + `read_depth_input` of a 640×480 RGB PNG and a 16-bit
+- ``read``: `effgrasp.predict_files.read_rgb_input` + `read_depth_input` of a 640×480 RGB PNG and a 16-bit
   millimetre depth PNG (with holes), as ``effgrasp-predict`` reads them;
 - ``preprocess``: validation, the eval crop/resize to 300² (depth holes resampled from their valid
   neighbours, `effgrasp.data.depth.resample_depth`), input normalisation;
@@ -39,7 +39,7 @@ import torch
 from effgrasp.detector import GraspDetector
 from effgrasp.models.effgrasp import EffGraspNet, effgrasp_lite
 from effgrasp.precision import default_precision
-from effgrasp.predict import read_depth_input, read_rgb_input
+from effgrasp.predict_files import read_depth_input, read_rgb_input
 
 STAGES = ("read", "preprocess", "net", "decode", "backproject")
 GOALS_MS = {"effgrasp_lite": 100.0, "EffGraspNet": 250.0}

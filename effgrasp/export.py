@@ -19,7 +19,7 @@ scale, calibration set, layers kept fp32, checkpoint SHA-256 and the check below
 `effgrasp.detector.GraspDetector.from_checkpoint` and ``effgrasp-predict ckpt_path=FILE.onnx`` run (at that
 crop and rescale unless told otherwise). Calibration: ``calib`` frames paired like ``effgrasp-predict``'s
 folders, read and placed as predict reads and places its frames (``depth_scale`` or the camera file's,
-``camera`` / ``intrinsics``, ``crop_size``, ``rescale``: `effgrasp.predict.frame_settings`), else built-in
+``camera`` / ``intrinsics``, ``crop_size``, ``rescale``: `effgrasp.predict_files.frame_settings`), else built-in
 synthetic scenes (`effgrasp.runtime.synthetic_calibration`). Its check: the int8 q maps correlate with fp32
 eager's at least `MIN_Q_CORRELATION` on inputs the calibration did not see — every `GATE_EVERY`-th ``calib``
 frame, held back from the calibration, or `effgrasp.runtime.GATE_SCENES` synthetic scenes of another seed;
@@ -95,7 +95,7 @@ def export_int8(cfg: DictConfig) -> dict:
     those held back, or the built-in synthetic scenes), check its q maps against fp32 on inputs the calibration
     did not see (an `ExportError` below `MIN_Q_CORRELATION`, the model deleted), then write its JSON sidecar."""
     from effgrasp.detector import GraspDetector
-    from effgrasp.predict import calibration_frames, frame_settings
+    from effgrasp.predict_files import calibration_frames, frame_settings
 
     runtime = str(cfg.get("runtime", "onnxruntime"))
     out = Path(cfg.out).with_suffix(INT8_SUFFIX.get(runtime, Path(cfg.out).suffix))
