@@ -22,9 +22,10 @@ import pybullet
 
 from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.labels import check_image_grasps
 from effgrasp.synth.trials import grasp_trials
-from effgrasp.synth.world import Camera, Gripper, connect, load_scene, render, reset_world, scene_depth
+from effgrasp.synth.world import Camera, connect, load_scene, render, reset_world, scene_depth
 
 GOAL_SCENES_PER_MIN = 300.0
 GOAL_MS_PER_TRIAL = 30.0

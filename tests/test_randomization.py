@@ -19,9 +19,10 @@ import yaml
 
 from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import read_grasps
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.randomize import Randomization, draw
 from effgrasp.synth.sensors import range_factor, sensor_depth
-from effgrasp.synth.world import Camera, Gripper, Table, add_object, connect, render, reset_world
+from effgrasp.synth.world import Camera, Table, add_object, connect, render, reset_world
 
 REPO = Path(__file__).resolve().parents[1]
 RES = 160

@@ -12,8 +12,9 @@ import pytest
 
 from effgrasp.synth.generate import generate_scenes, write_scene
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.trials import grasp_trial, grasp_trials
-from effgrasp.synth.world import Camera, Gripper, connect, load_scene
+from effgrasp.synth.world import Camera, connect, load_scene
 
 HALF = (0.075, 0.015, 0.02)  # a 15 cm × 3 cm × 4 cm box: too long to span, easy to grasp across
 

@@ -15,8 +15,9 @@ import tifffile
 
 from effgrasp.synth.generate import generate_scenes, write_scene
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines, jacquard_lines
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.objects import object_family
-from effgrasp.synth.world import Camera, Gripper, connect
+from effgrasp.synth.world import Camera, connect
 
 FILES = ("RGB.png", "perfect_depth.tiff", "mask.png", "grasps.txt")
 

@@ -14,9 +14,9 @@ from omegaconf import DictConfig, OmegaConf
 from effgrasp.config import CONF_DIR, run_entry_point
 from effgrasp.errors import ConfigError
 from effgrasp.synth.generate import ensure_scenes, scene_folders
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.objects import SHAPES, object_family
 from effgrasp.synth.randomize import Randomization
-from effgrasp.synth.world import Gripper
 
 
 def synth(cfg: DictConfig) -> list[Path]:

@@ -23,13 +23,13 @@ import pybullet
 import tifffile
 
 from effgrasp.synth.grasp_files import jacquard_lines
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.labels import label_grasps, orthographic_height_map
 from effgrasp.synth.objects import native_extent, object_family, sample_object_records, settle
 from effgrasp.synth.randomize import Randomization, draw, table_textures
 from effgrasp.synth.world import (
     TIMESTEP_S,
     Camera,
-    Gripper,
     Table,
     add_object,
     connect,
@@ -264,7 +264,7 @@ def randomized_records(rng: np.random.Generator, values: dict[str, Any], family:
 MANIFEST = "manifest.json"
 # What made a set besides its settings: bumped whenever the same settings give other scenes.  1: the generator
 # before manifests recorded it (BLAS products and numpy's transcendental functions: last bits differed between
-# hosts); 2: host-independent arithmetic (`effgrasp.synth.world.matmul`), content hashes.
+# hosts); 2: host-independent arithmetic (`effgrasp.synth.arithmetic.matmul`), content hashes.
 GENERATOR = 2
 # Manifest entries that describe a set's content and where it was made, not what was asked for: not compared.
 RECORDED_ONLY = ("content", "environment")

@@ -10,14 +10,9 @@ import cv2
 import numpy as np
 
 from effgrasp.geometry import wrap_angle
-from effgrasp.synth.world import (
-    Camera,
-    Gripper,
-    Table,
-    atan2,
-    cos_sin,
-    matmul,
-)
+from effgrasp.synth.arithmetic import atan2, cos_sin, matmul
+from effgrasp.synth.gripper import Gripper
+from effgrasp.synth.world import Camera, Table
 
 # Randomised close-ups are labelled on a grid of at most this many cells per metre (1.25 mm cells, 8 across a
 # finger): the analytic check costs (opening × jaw) in cells², so a 1700 px/m view would cost 4.5x more for

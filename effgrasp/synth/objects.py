@@ -14,7 +14,7 @@ import numpy as np
 import pybullet
 import pybullet_data
 
-from effgrasp.synth.world import norm
+from effgrasp.synth.arithmetic import norm
 
 OBJECT_COUNT = 1000
 FAMILIES = ("train", "test")
@@ -56,7 +56,7 @@ def native_extent(object_id: int) -> float:
 def random_quaternion(rng: np.random.Generator) -> list[float]:
     """A uniformly random rotation as a quaternion (x, y, z, w)."""
     q = rng.normal(size=4)
-    length = norm(q)  # (not numpy's BLAS norm: the same bits on every host, effgrasp.synth.world)
+    length = norm(q)  # (not numpy's BLAS norm: the same bits on every host, effgrasp.synth.arithmetic)
     return [float(v) / length for v in q]
 
 

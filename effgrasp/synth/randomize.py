@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from effgrasp.synth.world import cos_sin
+from effgrasp.synth.arithmetic import cos_sin
 
 Range = tuple[float, float]
 
@@ -244,7 +244,7 @@ def table_textures(directory: str, size: int = 128, seed: int = 0) -> list[str]:
         base = rng.uniform(0.3, 0.9, size=3).astype(np.float32)
         kind = index % 3
         if kind == 0:  # stripes with a wobble (wood grain)
-            wobble = cos_sin(6 * xx)[1]  # (math's sine: the same on every host, effgrasp.synth.world.cos_sin)
+            wobble = cos_sin(6 * xx)[1]  # (math's sine: the same on every host, effgrasp.synth.arithmetic.cos_sin)
             pattern = (0.5 + 0.5 * cos_sin(2 * np.pi * (rng.uniform(4, 12) * yy + 0.3 * wobble))[1]).astype(np.float32)
         elif kind == 1:  # checkers
             cells = int(rng.integers(2, 8))

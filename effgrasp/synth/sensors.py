@@ -31,7 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from effgrasp.synth.world import power
+from effgrasp.synth.arithmetic import power
 
 KINECT_BASELINE_M = 0.075
 KINECT_FOCAL_PX = 580.0
@@ -142,7 +142,7 @@ def camera_rgb(rgb: np.ndarray, values: dict[str, Any], rng: np.random.Generator
     """``(H, W, 3)`` uint8 rendered RGB → the same with per-channel gain, gamma and Gaussian noise."""
     levels = np.arange(256, dtype=np.float32) / 255.0
     gamma = float(np.float32(values["gamma"]))
-    # (the power from math, not numpy's: the same curve on every host, effgrasp.synth.world.power)
+    # (the power from math, not numpy's: the same curve on every host, effgrasp.synth.arithmetic.power)
     table = np.stack([power(np.clip(levels * gain, 0.0, 1.0), gamma) * 255.0
                       for gain in values["white_balance"]], axis=1)  # (256, 3) per-channel curve
     image = cv2.LUT(rgb, np.rint(table).astype(np.uint8)[:, None, :])

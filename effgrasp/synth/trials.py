@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 import pybullet
 
+from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.world import (
     Camera,
-    Gripper,
     Table,
     build_scene,
     connect,

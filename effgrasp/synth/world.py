@@ -12,7 +12,8 @@ Pixel coordinates are those of the rest of the project: pixel (row i, column j) 
 
 A scene is a plain dict (what ``scene.json`` holds): ``camera`` (:class:`Camera` fields and its intrinsics),
 ``objects`` (a list of object records, see :func:`add_object`), ``physics`` and ``gripper``
-(:class:`Gripper` fields).
+(:class:`effgrasp.synth.gripper.Gripper` fields).  The host-independent arithmetic the camera and the
+generator use (`matmul`, `norm`, ...) is `effgrasp.synth.arithmetic`.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,60 +29,10 @@ import numpy as np
 import pybullet
 import pybullet_data
 
+from effgrasp.synth.arithmetic import matmul, norm
+
 TIMESTEP_S = 1.0 / 240.0
 GRAVITY = -9.81
-
-
-# ------------------------------------------------------------------------------ host-independent arithmetic
-# The same seed gives the same scene on every x86-64 host only if no step rounds by CPU: numpy's ``@`` and
-# ``linalg.norm`` of a vector call OpenBLAS, whose kernels (chosen per CPU: Haswell / Zen, SkylakeX,
-# Sandybridge...) fuse and order the products differently, and numpy's sin / cos / arctan2 / power take
-# AVX-512 code paths that differ from the others in the last bit (numpy issue 23523).  A last-bit difference
-# in an object's starting pose grows through the physics.  So the generator multiplies with `matmul` and
-# `norm` (single IEEE products and sums in a fixed order) and takes its transcendental functions from
-# `math` (the C library, one per host image) through `cos_sin`, `atan2` and `power`.
-
-
-def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` for ``a (..., K)`` and ``b (K, M)`` → ``(..., M)`` or ``b (K,)`` → ``(...)``, summed over K
-    in order, one IEEE multiply and add per term (never BLAS): the same bits on every host."""
-    a, b = np.asarray(a), np.asarray(b)
-    if b.ndim == 1:
-        out = a[..., 0] * b[0]
-        for k in range(1, b.shape[0]):
-            out = out + a[..., k] * b[k]
-        return out
-    out = a[..., 0:1] * b[0]
-    for k in range(1, b.shape[0]):
-        out = out + a[..., k:k + 1] * b[k]
-    return out
-
-
-def norm(vector: np.ndarray) -> float:
-    """Euclidean length of a vector (``math.fsum`` of the squares: correctly rounded, never BLAS)."""
-    return math.sqrt(math.fsum(float(v) * float(v) for v in np.asarray(vector, dtype=np.float64).ravel()))
-
-
-def _elementwise(function: Any, *arrays: np.ndarray) -> np.ndarray:
-    """``function`` (a scalar ``math`` function) of each element of the broadcast ``arrays``, float64."""
-    broadcast = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in arrays))
-    flat = [a.ravel().tolist() for a in broadcast]
-    return np.fromiter(map(function, *flat), np.float64, len(flat[0])).reshape(broadcast[0].shape)
-
-
-def cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(cos, sin)`` float64 of radians ``angles`` (any shape) from ``math``: the same bits on every host."""
-    return _elementwise(math.cos, angles), _elementwise(math.sin, angles)
-
-
-def atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``arctan2(y, x)`` float64 radians elementwise from ``math`` (see `cos_sin`)."""
-    return _elementwise(math.atan2, y, x)
-
-
-def power(base: np.ndarray, exponent: float) -> np.ndarray:
-    """``base ** exponent`` float64 elementwise from ``math`` (see `cos_sin`)."""
-    return _elementwise(lambda value: math.pow(value, exponent), base)
 
 
 @dataclass(frozen=True)
@@ -290,45 +241,6 @@ def _static_box(client: int, half_extents: list[float], position: list[float], o
     body = pybullet.createMultiBody(0.0, collision, visual, position, orientation, physicsClientId=client)
     pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=client)
     return body
-
-
-@dataclass(frozen=True)
-class Gripper:
-    """A parallel-jaw gripper, metres and degrees.
-
-    Attributes:
-        max_opening: largest distance between the fingers' inner faces.
-        finger_thickness: finger size along the opening direction.
-        finger_length: finger size along z (fingertip to palm).
-        finger_depth: how far the fingertips go below the surface seen at the grasp centre.
-        min_height: the lowest fingertip height above the plane (the descent is clamped there).
-        clearance: free space left between each finger and the object when a label's opening is chosen.
-        jaw_widths: the finger widths (along the jaw direction) that labels are written for.
-        friction_deg: half-angle of the friction cone the analytic antipodal check accepts (30°: a margin
-            under the 45° of the simulated fingers and objects, whose friction coefficients are 1).
-        close_force: finger force limit in newtons (simulation).
-    """
-
-    max_opening: float = 0.085
-    finger_thickness: float = 0.01
-    finger_length: float = 0.05
-    finger_depth: float = 0.02
-    min_height: float = 0.004
-    clearance: float = 0.005
-    jaw_widths: tuple[float, ...] = field(default=(0.01, 0.02, 0.03))
-    friction_deg: float = 30.0
-    close_force: float = 40.0
-
-    def to_dict(self) -> dict[str, Any]:
-        record = asdict(self)
-        record["jaw_widths"] = list(self.jaw_widths)
-        return record
-
-    @classmethod
-    def from_dict(cls, record: dict[str, Any]) -> Gripper:
-        values = dict(record)
-        values["jaw_widths"] = tuple(values.get("jaw_widths", cls.jaw_widths))
-        return cls(**values)
 
 
 def connect(renderer: str = "tiny") -> tuple[int, str]:
