@@ -17,7 +17,8 @@ from effgrasp.data.datamodule import GraspDataModule
 from effgrasp.data.depth import fill_holes, inpaint_depth, punch_holes
 from effgrasp.data.jacquard import JacquardDataset
 from effgrasp.data.sample import network_input
-from effgrasp.data.transforms import SampleTransform, apply_matrix, crop_resize_matrix
+from effgrasp.data.transforms import SampleTransform
+from effgrasp.data.warp import apply_matrix, crop_resize_matrix
 from effgrasp.decoding import decode
 from effgrasp.geometry import angle_difference, polygons_to_grasps
 from effgrasp.representation import GaussianEncoder

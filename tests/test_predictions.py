@@ -16,7 +16,7 @@ import shapely
 import torch
 from compose import compose_config
 
-from effgrasp.data.transforms import crop_resize_matrix
+from effgrasp.data.warp import crop_resize_matrix
 from effgrasp.geometry import angle_difference, grasps_to_polygons, polygons_to_grasps
 from effgrasp.metrics import GraspSuccessRate, grasp_success
 from effgrasp.predictions import (

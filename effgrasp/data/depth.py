@@ -42,7 +42,7 @@ def inpaint_depth(depth: np.ndarray) -> np.ndarray:
 
 def resample_image(image: np.ndarray, matrix: np.ndarray, reduced_size: tuple[int, int] | None,
                    size: tuple[int, int]) -> np.ndarray:
-    """The eval resampling (`effgrasp.data.transforms.prescale_matrix`'s area resize to ``reduced_size``, then a bilinear warp
+    """The eval resampling (`effgrasp.data.warp.prescale_matrix`'s area resize to ``reduced_size``, then a bilinear warp
     by ``matrix`` with a replicated border) of an ``(H, W, ...)`` image to ``size`` ``(W, H)``."""
     if reduced_size is not None:
         image = cv2.resize(image, reduced_size, interpolation=cv2.INTER_AREA)
