@@ -137,7 +137,7 @@ def test_loaders_collate_and_augment_only_train(synthetic_module: GraspDataModul
 def test_items_carry_their_source_and_the_source_to_output_map(synthetic_module: GraspDataModule) -> None:
     """Eval and train items name their source file and object and carry the source → output matrix: it maps
     the reader's source-pixel polygons onto the item's polygons (the per-image predictions rely on it)."""
-    from effgrasp.data.transforms import apply_matrix
+    from effgrasp.data.warp import apply_matrix
 
     for dataset, part in ((synthetic_module.eval_dataset, "test"), (synthetic_module.train_dataset, "train")):
         batch = collate_grasps([dataset[(3, i)] for i in synthetic_module.indices[part][:2]])
