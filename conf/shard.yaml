@@ -5,7 +5,8 @@
 # The canvases depend on the data config's reader settings (output_size, crop, crop_size, the depth file):
 # shard with the ones you train with; a training run whose settings differ is a one-line error.
 # Writes DIR/root/ (data.root), DIR/test_root/ (data.test_root, when set) and DIR/effgrasp_shards.json.
-# Run it again on the same DIR to finish an interrupted build; other settings or sources are refused.
+# Run it again on the same DIR to finish an interrupted build (on any host: it goes on with the num_workers and
+# chunk_bytes it started with, recorded in effgrasp_shards.json); other settings or sources are refused.
 defaults:
   - data: cornell
   - paths: default
@@ -15,9 +16,11 @@ defaults:
 task_name: shard
 seed: 0
 out: ???
-# litdata worker processes: null = every core this process may use (os.sched_getaffinity)
+# litdata worker processes: null = every core this process may use (os.sched_getaffinity); a resumed build
+# keeps the recorded number (litdata's checkpoints are per worker)
 num_workers: null
-# bytes per chunk file (litdata): what an object store serves per request and the loader shuffles within
+# bytes per chunk file (litdata): what an object store serves per request and the loader shuffles within;
+# recorded, and kept by a resumed build
 chunk_bytes: 32MB
 progress: true
 

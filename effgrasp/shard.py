@@ -5,7 +5,9 @@ the training scale (`effgrasp.data.shards.write_shards`), for ``data.shards=DIR`
 
 The readers are the data config's (``data.dataset``: reader class, crop, depth file; ``data.output_size``), built
 with both colour and depth so that one folder serves every modality; ``data.test_root``, when set, becomes the
-``test_root`` part.  Bad input (a missing root, a folder of other shards) is one line and exit status 2.
+``test_root`` part.  Run again on an interrupted build's ``out``, it finishes that build with the ``num_workers`` and
+``chunk_bytes`` recorded when it started (one logged line when the ones given now differ).  Bad input (a missing
+root, a folder of other shards or settings) is one line and exit status 2.
 """
 
 from __future__ import annotations

@@ -160,3 +160,49 @@ def test_a_loader_resumed_mid_epoch_replays_nothing_also_when_that_epoch_is_cut_
     cut.load_state_dict(state)
     assert indices([next(iter(cut))]) == epochs[0][3 * BATCH: 4 * BATCH]
     assert indices(cut) == epochs[1]
+
+
+class Interrupted(Exception):
+    """Raised by `Steps` to stop a fit where a kill would."""
+
+
+class Steps(L.Callback):
+    """``(global step, epoch, indices)`` of every trained batch; raises `Interrupted` after step ``stop_at``."""
+
+    def __init__(self, stop_at: int = -1) -> None:
+        self.steps: list[tuple[int, int, list[int]]] = []
+        self.stop_at = stop_at
+
+    def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx) -> None:  # noqa: ANN001
+        self.steps.append((trainer.global_step, trainer.current_epoch, batch["index"].tolist()))
+        if trainer.global_step == self.stop_at:
+            raise Interrupted
+
+
+def test_a_fit_resumed_mid_epoch_with_a_persistent_worker_replays_nothing(shards: Path, tmp_path: Path) -> None:
+    """One persistent worker, batches of 1, 5 of 9 batches an epoch, ``last.ckpt`` every 2 steps, stopped after
+    step 7 (epoch 1: steps 6-10) and resumed from step 6 with ``ckpt_path``: steps 7-15 draw exactly the
+    uninterrupted fit's batches — the resumed epoch's rest, then epoch 2 (before: epoch 2 replayed the resumed
+    epoch's rest; a worker that its prefetch takes to its end would hide it)."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    def trainer(steps: Steps, folder: Path) -> L.Trainer:
+        saving = ModelCheckpoint(dirpath=folder, every_n_train_steps=2, save_last=True)
+        return L.Trainer(max_epochs=EPOCHS, limit_train_batches=5, limit_val_batches=0, accelerator="cpu",
+                         devices=1, logger=False, enable_progress_bar=False, enable_model_summary=False,
+                         callbacks=[steps, saving], num_sanity_val_steps=0, default_root_dir=folder)
+
+    def module() -> GraspDataModule:
+        return GraspDataModule(functools.partial(JacquardDataset), root="unused", num_workers=1, shards=str(shards),
+                               **{**COMMON, "batch_size": 1})
+
+    reference = Steps()
+    trainer(reference, tmp_path / "reference").fit(Tiny(), datamodule=module())
+    assert [(step, epoch) for step, epoch, _ in reference.steps] == [(k + 1, k // 5) for k in range(15)]
+    assert [i for step, _, i in reference.steps if step in (7, 8, 9, 10)] != [
+        i for step, _, i in reference.steps if step in (12, 13, 14, 15)]  # epochs 1 and 2 differ
+    with pytest.raises(Interrupted):
+        trainer(Steps(stop_at=7), tmp_path / "run").fit(Tiny(), datamodule=module())
+    resumed = Steps()
+    trainer(resumed, tmp_path / "run").fit(Tiny(), datamodule=module(), ckpt_path=tmp_path / "run" / "last.ckpt")
+    assert resumed.steps == reference.steps[6:]

@@ -23,7 +23,8 @@ import torch
 from effgrasp.data import DatasetError
 from effgrasp.data.datamodule import GraspDataModule
 from effgrasp.data.jacquard import JacquardDataset
-from effgrasp.data.shards import MANIFEST, ShardDataset, decode_depth, encode_depth, write_shards
+from effgrasp.data.shard_record import MANIFEST
+from effgrasp.data.shards import ShardDataset, decode_depth, encode_depth, write_shards
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import ConfigError
 from effgrasp.representation import GaussianEncoder
@@ -168,8 +169,10 @@ def test_shard_folder_refuses_other_settings_sources_and_foreign_folders(synthet
 
 
 def test_an_interrupted_build_resumes(synthetic_root: Path, tmp_path: Path) -> None:
-    """``effgrasp-shard`` killed (SIGKILL, the whole process group) after its first chunk, run again: the build
-    finishes and holds every sample once, equal to an uninterrupted build."""
+    """``effgrasp-shard`` killed (SIGKILL, the whole process group) after its first chunk, run again with another
+    ``num_workers`` and ``chunk_bytes`` (another host's default): it finishes with the recorded ones (one line
+    says so; litdata's checkpoints are per worker), and holds every sample once, equal to an uninterrupted
+    build; the record keeps both."""
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     scenes = tmp_path / "scenes"
     for k in range(12):  # 144 samples in chunks of 2-3 samples: many checkpoints, enough left to kill it mid-way
@@ -200,8 +203,14 @@ def test_an_interrupted_build_resumes(synthetic_root: Path, tmp_path: Path) -> N
             os.killpg(process.pid, signal.SIGKILL)
     assert rc == -signal.SIGKILL, "the build finished before it could be killed"
     assert not json.loads((killed / MANIFEST).read_text())["parts"]["root"]["complete"]
-    resumed = subprocess.run([*command, f"out={killed}"], env=env, capture_output=True, text=True, timeout=600)
+    resumed = subprocess.run([*command, f"out={killed}", "num_workers=2", "chunk_bytes=300kB"], env=env,
+                             capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert ("resuming with the recorded num_workers=1 and chunk_bytes=100kB (asked for 2 and 300kB)"
+            in resumed.stdout + resumed.stderr), resumed.stdout[-3000:]
+    assert json.loads((killed / MANIFEST).read_text())["build"] == {"num_workers": 1, "chunk_bytes": "100kB"}
+    assert sorted(p.name for p in (killed / "root").glob("*.bin")) == sorted(
+        p.name for p in (reference / "root").glob("*.bin"))  # the same chunks
     _, errors = uninterrupted.communicate(timeout=600)
     assert uninterrupted.returncode == 0, errors[-3000:]
     transform = SampleTransform(64, None, "center", False)
@@ -278,14 +287,12 @@ PROBE = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("workers", [0, 1])
-def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_root: Path, tmp_path: Path,
-                                                                      workers: int) -> None:
+def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_root: Path, tmp_path: Path) -> None:
     """Train from shards, ``last.ckpt`` every 2 steps (5 steps an epoch), SIGKILL after step 7 (mid-epoch 1, one
     step after the checkpoint at step 6), resume with ``ckpt_path=last``: the resumed run trains steps 7-10 on
     exactly the batches the uninterrupted run drew there (litdata's loader state in the checkpoint), so no
-    sample is replayed or skipped, and ends with the same weights; in the main process or one persistent worker
-    (the state reaches the worker)."""
+    sample is replayed or skipped, and ends with the same weights (with a persistent worker:
+    `tests/test_shard_epochs.py`)."""
     write_shards({"root": JacquardDataset(synthetic_root / "train", output_size=64, modality="d", augment=True,
                                           cache=None)}, tmp_path / "shards", num_workers=1, progress=False)
     (tmp_path / "shard_probe.py").write_text(PROBE)
@@ -296,7 +303,7 @@ def test_a_run_killed_mid_epoch_resumes_without_replaying_or_skipping(synthetic_
             "data.val_fraction=0.09", "data.n_folds=12", "model=effgrasp_lite", "trainer.max_epochs=2",
             "~callbacks.progress_bar", "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
             "logger=csv", "seed=3", "++callbacks.last_checkpoint.every_n_train_steps=2",
-            "+callbacks.record._target_=shard_probe.Record", "test=false", f"data.num_workers={workers}"]
+            "+callbacks.record._target_=shard_probe.Record", "test=false"]
 
     def start(name: str, *extra: str) -> subprocess.Popen:
         record = tmp_path / f"{name}.jsonl"
@@ -395,7 +402,8 @@ def test_the_paper_pipeline_runs_from_shards_of_1024_scenes(scenes_1024: Path, t
         "~callbacks.progress_bar", "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
         f"hydra.sweep.dir={sweep}")
     jobs = [json.loads((sweep / str(k) / "metrics.json").read_text()) for k in range(3)]
-    assert [f"data.modality={m}" in job["overrides"] for job, m in zip(jobs, ("d", "rgb", "rgbd"), strict=True)]
+    modalities = [[o for o in job["overrides"] if o.startswith("data.modality=")] for job in jobs]
+    assert modalities == [["data.modality=d"], ["data.modality=rgb"], ["data.modality=rgbd"]], modalities
     assert all(job["n"]["test"] >= 1 and job["n"]["train"] >= 1 and "failed" not in job for job in jobs)
     run("-m", "effgrasp.eval", f"ckpt_path={jobs[2]['checkpoint']}", "data=jacquard", "data.root=/not/read",
         f"data.shards={shards}", "split=test", "trainer.enable_progress_bar=false", f"hydra.run.dir={tmp_path / 'e'}")

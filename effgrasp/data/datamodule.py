@@ -59,24 +59,6 @@ def collate_grasps(items: Sequence[dict]) -> dict:
     return batch
 
 
-def canvas_settings(factory: Callable[..., Dataset], output_size: int) -> dict:
-    """The canvas settings (`effgrasp.data.shards.CANVAS_KEYS`) a reader factory (a ``functools.partial`` of a
-    reader class) would use, from its keywords and the class's defaults: no file is listed."""
-    import inspect
-
-    func = getattr(factory, "func", factory)
-    keywords = dict(getattr(factory, "keywords", {}) or {})
-    defaults = {name: p.default for name, p in inspect.signature(func).parameters.items()
-                if p.default is not inspect.Parameter.empty}
-    chosen = {**defaults, **keywords}
-    crop_size = chosen.get("crop_size")
-    settings = {"reader": f"{func.__module__}.{func.__name__}", "output_size": int(output_size),
-                "crop": chosen.get("crop", "center"), "crop_size": None if crop_size is None else int(crop_size)}
-    if "depth" in chosen:
-        settings["depth"] = chosen["depth"]
-    return settings
-
-
 def _deal(units: list, n_folds: int, fold: int) -> tuple[list, list]:
     test = [u for k, u in enumerate(units) if k % n_folds == fold]
     rest = [u for k, u in enumerate(units) if k % n_folds != fold]
@@ -326,13 +308,13 @@ class GraspDataModule(L.LightningDataModule):
 
     @property
     def shard_set(self):
-        """The record of ``shards`` (`effgrasp.data.shards.ShardSet`), checked against this data config's canvas
-        settings (one-line `ConfigError` when they differ) and its ``test_root``."""
+        """The record of ``shards`` (`effgrasp.data.shard_record.ShardSet`), checked against this data config's
+        sample settings (one-line `ConfigError` when they differ) and its ``test_root``."""
         if self._shard_set is None:
-            from effgrasp.data.shards import ShardSet
+            from effgrasp.data.shard_record import ShardSet, factory_settings
 
             shard_set = ShardSet(self.shards)
-            shard_set.check_reads_as(canvas_settings(self.dataset_factory, self.output_size))
+            shard_set.check_reads_as(factory_settings(self.dataset_factory, self.output_size))
             if self.test_root is not None and self.split != "all" and not shard_set.has("test_root"):
                 raise ConfigError(f"data.shards={self.shards}: no test_root part, but data.test_root is set: pass "
                                   "data.test_root=null (the test part is then a fold of root) or re-shard with it")

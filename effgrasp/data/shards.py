@@ -24,10 +24,12 @@ as the reader does).
 **The folder** (:func:`write_shards`): ``<out>/root/`` (``data.root``) and, when the data config has one,
 ``<out>/test_root/`` (``data.test_root``), each a litdata dataset (``litdata.optimize``: chunks of
 ``chunk_bytes``, ``num_workers`` processes, a progress bar, ``use_checkpoint`` so that an interrupted build
-resumes), and ``<out>/effgrasp_shards.json``: the format, the settings that define the canvases
-(:func:`shard_settings`), and per part the sample count, every sample's object id and source path, and the
-SHA-256 of the source files' keys (path, size, mtime of each; the keys themselves in ``<part>/sources.tsv``).
-Writing into a folder whose record differs is refused with one line naming the first difference.
+resumes), and ``<out>/effgrasp_shards.json`` (:mod:`effgrasp.data.shard_record`): the format, every setting that
+changes a stored sample or its object id, the build's ``num_workers`` and ``chunk_bytes`` (an interrupted build
+resumes with them), and per part the sample count, every sample's object id and source path, and the SHA-256 of
+the source files' keys (path, size, mtime of each; the keys themselves in ``<part>/sources.tsv``).  Writing into
+a folder whose record differs is refused with one line naming the first difference; so is reading it with a data
+config whose settings differ.
 
 **Reading** (:class:`ShardDataset`, a ``litdata.StreamingDataset``): a part's indices (the same
 :func:`effgrasp.data.datamodule.split_indices` over the stored object ids as the file readers, so no source file
@@ -51,10 +53,8 @@ iteration after it is loaded, in every worker; outside a trainer an iteration co
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import logging
-import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -64,19 +64,23 @@ import torch
 
 from effgrasp.data import DatasetError
 from effgrasp.data.base import GraspDataset, Representation, SampleRecord, grasp_item
-from effgrasp.data.cache import file_key
 from effgrasp.data.sample import MODALITY_CHANNELS
+from effgrasp.data.shard_record import (
+    MANIFEST,
+    SHARDS_FORMAT,
+    SOURCES,
+    first_difference,
+    first_source_difference,
+    part_record,
+    read_manifest,
+    shard_settings,
+    source_lines,
+    write_manifest,
+)
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.errors import ConfigError
 
 log = logging.getLogger("effgrasp.shards")
-
-SHARDS_FORMAT = "effgrasp-shards/1"
-MANIFEST = "effgrasp_shards.json"
-SOURCES = "sources.tsv"
-SHARD_PARTS = ("root", "test_root")  # the data config's folders, each shard part a subfolder of that name
-# What a shard folder's canvases depend on: checked against the data config that reads them.
-CANVAS_KEYS = ("reader", "output_size", "crop", "crop_size", "resolution", "depth")
 
 
 # ----------------------------------------------------------------------------------------------- storage
@@ -156,80 +160,15 @@ class _SampleWriter:
         return stored_sample(self.reader, self.reader.records[int(index)], int(index))
 
 
-# ----------------------------------------------------------------------------------------------- the record
-
-
-def shard_settings(reader: GraspDataset) -> dict[str, Any]:
-    """What a reader's canvases depend on (:data:`CANVAS_KEYS`), plain data."""
-    transform = reader.transform
-    return {
-        "reader": f"{type(reader).__module__}.{type(reader).__name__}",
-        "output_size": int(transform.output_size),
-        "crop": transform.crop,
-        "crop_size": None if transform.crop_size is None else int(transform.crop_size),
-        "resolution": float(transform.resolution),
-        "depth": getattr(reader, "depth_kind", None),
-    }
-
-
-def source_lines(reader: GraspDataset) -> list[str]:
-    """One line per sample: ``index``, its object id, the SHA-1 of its parsed grasps (the label file's content
-    as read) and the key (`effgrasp.data.cache.file_key`: path, mtime, size) of each of its image files."""
-    lines = []
-    for index, record in enumerate(reader.records):
-        paths = [p for p in (record.rgb_path, record.depth_path, record.mask_path) if p is not None]
-        grasps = hashlib.sha1(np.ascontiguousarray(record.polygons, np.float32).tobytes()).hexdigest()
-        lines.append(f"{index}\t{record.object_id}\tgrasps {grasps}\t" + "\t".join(file_key([p]) for p in paths))
-    return lines
-
-
-def part_record(reader: GraspDataset, lines: Sequence[str]) -> dict[str, Any]:
-    """The manifest entry of one part: count, object ids, paths, the sources' SHA-256."""
-    return {
-        "samples": len(reader.records),
-        "object_ids": [str(r.object_id) for r in reader.records],
-        "paths": [str(r.rgb_path) for r in reader.records],
-        "sources_sha256": hashlib.sha256("\n".join(lines).encode()).hexdigest(),
-        "root": str(Path(reader.root).resolve()),
-        "complete": False,
-    }
-
-
-def read_manifest(out: str | Path) -> dict[str, Any]:
-    """``<out>/effgrasp_shards.json``; `DatasetError` (one line) when missing or not effgrasp's."""
-    path = Path(out) / MANIFEST
-    if not path.is_file():
-        raise DatasetError(f"{out}: no {MANIFEST}: not a shard folder written by effgrasp-shard")
-    manifest = json.loads(path.read_text())
-    if manifest.get("format") != SHARDS_FORMAT:
-        raise DatasetError(f"{path}: format {manifest.get('format')!r}, expected {SHARDS_FORMAT!r}")
-    return manifest
-
-
-def first_difference(stored: Mapping[str, Any], wanted: Mapping[str, Any], prefix: str = "") -> str | None:
-    """``"key: stored vs wanted"`` of the first key (in ``wanted``'s order) whose values differ, else None."""
-    for key, value in wanted.items():
-        if key not in stored:
-            return f"{prefix}{key}: absent vs {value!r}"
-        if stored[key] != value:
-            return f"{prefix}{key}: {stored[key]!r} vs {value!r}"
-    return None
-
-
-def _first_source_difference(stored_lines: list[str], lines: list[str]) -> str:
-    for old, new in zip(stored_lines, lines, strict=False):
-        if old != new:
-            return f"sample {new.split(chr(9))[0]}: {old.split(chr(9), 1)[-1]!r} recorded, {new.split(chr(9), 1)[-1]!r} now"
-    return f"{len(stored_lines)} samples recorded, {len(lines)} now"
-
-
 def write_shards(readers: Mapping[str, GraspDataset], out: str | Path, num_workers: int = 1,
                  chunk_bytes: str | int = "32MB", progress: bool = True, start_method: str = "spawn") -> dict[str, Any]:
     """Write each reader (``{"root": reader, "test_root": reader}``) into ``<out>/<part>/``; returns the manifest.
 
-    Resumes an interrupted build of the same settings and sources (litdata's checkpoints); a complete part is
-    left as it is.  Raises `DatasetError` (one line) when ``out`` holds another record (settings or source
-    files differ: the first difference is named) or files that effgrasp-shard did not write.
+    Resumes an interrupted build of the same settings and sources (litdata's checkpoints) with the
+    ``num_workers`` and ``chunk_bytes`` it started with (recorded as ``build``; litdata's checkpoints are per
+    worker; one logged line when they differ from the ones asked for); a complete part is left as it is.  Raises
+    `DatasetError` (one line) when ``out`` holds another record (settings or source files differ: the first
+    difference is named) or files that effgrasp-shard did not write.
 
     ``start_method``: how litdata starts its worker processes.  ``spawn`` (the default): a fresh interpreter
     each (a few seconds of imports), safe in a process that already runs threads; ``fork`` is faster to start
@@ -242,10 +181,9 @@ def write_shards(readers: Mapping[str, GraspDataset], out: str | Path, num_worke
 
     out = Path(out)
     settings = shard_settings(next(iter(readers.values())))
-    for reader in readers.values():
-        check_chunk_bytes(reader, chunk_bytes)
     lines = {part: source_lines(reader) for part, reader in readers.items()}
-    wanted = {"format": SHARDS_FORMAT, "settings": settings,
+    asked = {"num_workers": max(1, int(num_workers)), "chunk_bytes": chunk_bytes}
+    wanted = {"format": SHARDS_FORMAT, "settings": settings, "build": asked,
               "parts": {part: part_record(reader, lines[part]) for part, reader in readers.items()}}
     manifest_path = out / MANIFEST
     if manifest_path.is_file():
@@ -256,19 +194,27 @@ def write_shards(readers: Mapping[str, GraspDataset], out: str | Path, num_worke
         for part in wanted["parts"]:
             if difference is None and manifest["parts"][part]["sources_sha256"] != wanted["parts"][part]["sources_sha256"]:
                 recorded = (out / part / SOURCES).read_text().splitlines() if (out / part / SOURCES).is_file() else []
-                difference = f"{part} sources: " + _first_source_difference(recorded, lines[part])
+                difference = f"{part} sources: " + first_source_difference(recorded, lines[part])
         if difference is not None:
             raise DatasetError(f"{out}: shards of other settings or sources ({difference}); write them to a new "
                                "out= folder (or delete this one)")
-        wanted = manifest
+        wanted = {**manifest, "build": manifest.get("build", asked)}  # (a record of before builds were recorded)
+        build = wanted["build"]
+        if build != asked and not all(record["complete"] for record in manifest["parts"].values()):
+            log.warning("%s: resuming with the recorded num_workers=%s and chunk_bytes=%s (asked for %s and %s): "
+                        "litdata's checkpoints are per worker", out, build["num_workers"], build["chunk_bytes"],
+                        asked["num_workers"], asked["chunk_bytes"])
     elif out.exists() and any(out.iterdir()):
         raise DatasetError(f"{out}: not empty and holds no {MANIFEST}: effgrasp-shard writes only into a new or "
                            "empty folder (or one it wrote)")
+    build = wanted["build"]
+    for reader in readers.values():
+        check_chunk_bytes(reader, build["chunk_bytes"])
     out.mkdir(parents=True, exist_ok=True)
     for part in readers:
         (out / part).mkdir(exist_ok=True)
         (out / part / SOURCES).write_text("\n".join(lines[part]) + "\n")
-    _write_manifest(manifest_path, wanted)
+    write_manifest(manifest_path, wanted)
     for part, reader in readers.items():
         if wanted["parts"][part]["complete"]:
             log.info("%s: %d samples complete, kept", out / part, wanted["parts"][part]["samples"])
@@ -276,13 +222,13 @@ def write_shards(readers: Mapping[str, GraspDataset], out: str | Path, num_worke
         inputs = list(range(len(reader.records)))
         previous = multiprocessing.get_start_method(allow_none=True)
         try:
-            optimize(_SampleWriter(reader), inputs, str(out / part), chunk_bytes=chunk_bytes,
-                     num_workers=max(1, min(int(num_workers), len(inputs))), keep_data_ordered=True,
+            optimize(_SampleWriter(reader), inputs, str(out / part), chunk_bytes=build["chunk_bytes"],
+                     num_workers=max(1, min(int(build["num_workers"]), len(inputs))), keep_data_ordered=True,
                      reorder_files=False, use_checkpoint=True, verbose=progress, start_method=start_method)
         finally:
             multiprocessing.set_start_method(previous, force=True)
         wanted["parts"][part]["complete"] = True
-        _write_manifest(manifest_path, wanted)
+        write_manifest(manifest_path, wanted)
     return wanted
 
 
@@ -309,57 +255,11 @@ def check_chunk_bytes(reader: GraspDataset, chunk_bytes: str | int) -> None:
     size = sum(v.nbytes for v in sample.values() if isinstance(v, np.ndarray)) + 1024
     if chunk_bytes_value(chunk_bytes) < 2 * size:
         raise ConfigError(f"chunk_bytes={chunk_bytes}: holds fewer than two samples of {size / 1e3:.0f} kB "
-                          f"({reader.records[0].rgb_path}); use at least {2 * size / 1e6:.1f} MB (the default 32MB "
+                          f"({reader.records[0].rgb_path}); use at least {2 * size / 1e3:.0f} kB (the default 32MB "
                           "holds dozens)")
 
 
-def _write_manifest(path: Path, manifest: Mapping[str, Any]) -> None:
-    temporary = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    temporary.write_text(json.dumps(manifest, indent=1))
-    os.replace(temporary, path)
-
-
 # ----------------------------------------------------------------------------------------------- reading
-
-
-class ShardSet:
-    """A shard folder's record: per part the object ids (``groups``) and paths, and the canvas settings.
-
-    Args:
-        directory: what ``effgrasp-shard out=`` wrote.
-    Raises:
-        DatasetError: no complete record there.
-    """
-
-    def __init__(self, directory: str | Path) -> None:
-        self.directory = Path(directory)
-        self.manifest = read_manifest(self.directory)
-        for part, record in self.manifest["parts"].items():
-            if not record.get("complete"):
-                raise DatasetError(f"{self.directory / part}: an interrupted effgrasp-shard build: run it again to "
-                                   "finish it")
-        self.settings = self.manifest["settings"]
-
-    def has(self, part: str) -> bool:
-        return part in self.manifest["parts"]
-
-    def groups(self, part: str = "root") -> list[str]:
-        """Object id of every sample of ``part`` (all images of one object share it)."""
-        return list(self.manifest["parts"][part]["object_ids"])
-
-    def __len__(self) -> int:
-        return int(self.manifest["parts"]["root"]["samples"])
-
-    def size(self, part: str = "root") -> int:
-        return int(self.manifest["parts"][part]["samples"])
-
-    def check_reads_as(self, wanted: Mapping[str, Any]) -> None:
-        """`ConfigError` (one line) when a data config's canvas settings (:data:`CANVAS_KEYS`) differ from the
-        shards'."""
-        for key in CANVAS_KEYS:
-            if key in wanted and wanted[key] != self.settings.get(key):
-                raise ConfigError(f"data.shards={self.directory}: written with {key}={self.settings.get(key)!r}, "
-                                  f"but the data config asks for {key}={wanted[key]!r} (re-shard with these settings)")
 
 
 def _streaming_base() -> type:
