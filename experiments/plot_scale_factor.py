@@ -16,7 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from experiments import paper  # noqa: E402
-from experiments.tables import SIGMA_LABELS, find_jobs, scale_factor_cells  # noqa: E402
+from experiments.jobs import find_jobs  # noqa: E402
+from experiments.tables import SIGMA_LABELS, scale_factor_cells  # noqa: E402
 
 
 def plot_scale_factor(roots: Sequence[Path | str] | Mapping[str, Sequence[Path | str]], out: Path | str) -> Path:

@@ -57,9 +57,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from effgrasp.compare import mcnemar_detectable_difference, mcnemar_pairs_needed
+from experiments.jobs import find_jobs
 from experiments.plot_scale_factor import plot_scale_factor
 from experiments.reproduce_smoke import ensure_scenes, run_sweep
-from experiments.tables import SCALE_REFERENCE, SIGMA_LABELS, Table, build_table, concat_tables, find_jobs
+from experiments.tables import SCALE_REFERENCE, SIGMA_LABELS, Table, build_table, concat_tables
 
 if TYPE_CHECKING:
     from omegaconf import DictConfig

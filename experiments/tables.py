@@ -3,10 +3,10 @@
     python -m experiments.tables KIND SWEEP_DIR [SWEEP_DIR ...] [--out DIR] [--name NAME]
 
 ``KIND`` is ``cornell``, ``jacquard``, ``ablation``, ``scale_factor`` or ``model_size``. Every job
-directory under the sweep dirs (one holding ``.hydra/overrides.yaml`` or ``metrics.json``) is one run.
-A job's setting is read from its ``.hydra/config.yaml`` (values), ``.hydra/hydra.yaml`` (config-group
-choices) and its overrides, so a job that raised (no ``metrics.json``, or one with ``"failed": true``)
-is still placed in its row and counted as failed, never dropped.
+directory under the sweep dirs (one holding ``.hydra/overrides.yaml`` or ``metrics.json``) is one run
+(`experiments.jobs`). A job's setting is read from its ``.hydra/config.yaml`` (values), ``.hydra/hydra.yaml``
+(config-group choices) and its overrides, so a job that raised (no ``metrics.json``, or one with ``"failed":
+true``) is still placed in its row and counted as failed, never dropped.
 
 The figure reported is the **test** top-1 accuracy (%) of the val-selected checkpoint (``test.acc`` in
 ``metrics.json``), mean ± sample standard deviation over the runs of a setting (seeds, folds), then the test
@@ -15,9 +15,9 @@ over seeds on the same test images an image counts once per seed, so the interva
 evidence). The ablation and scale-factor tables add each row's **paired comparison** against the full model
 (ablation: ``all``; T sweep: the default ``T = 16``, ``σ = T px``): the runs of the row and of the reference
 with the same seed and fold are paired image by image through their ``predictions.csv``
-(`effgrasp.compare`), the tables pooled over the pairs: the difference in points with Newcombe's paired 95 %
-interval and the exact McNemar p, marked ``*`` when it is below 5 % after Holm's correction over the table's
-comparisons.
+(`experiments.paired`, `effgrasp.compare`), the tables pooled over the pairs: the difference in points with
+Newcombe's paired 95 % interval and the exact McNemar p, marked ``*`` when it is below 5 % after Holm's
+correction over the table's comparisons.
 Grouping: the swept override keys that vary between jobs, less the replicate keys (``seed``,
 ``data.fold``), define the rows; the keys a table kind already shows (e.g. ``data.modality``) become its
 labelled columns, any other varying key is added as a leading column of its own.
@@ -28,333 +28,33 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 import math
-import statistics
 import sys
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from effgrasp.compare import aligned_decisions, paired_table, pool_tables, summarize
-from effgrasp.errors import InputError
 from effgrasp.metrics import wilson_interval
-from effgrasp.predictions import PREDICTIONS_FILE, read_predictions
 from experiments import paper
+from experiments.jobs import (
+    MISSING,
+    Cell,
+    Job,
+    collect,
+    find_jobs,
+    select,
+    test_accuracy_percent,
+    varying_keys,
+)
+from experiments.paired import PAIRED_NOTE, format_paired, paired_column, paired_record
 
-REPLICATE_KEYS = frozenset({"seed", "data.fold"})
 MODALITY_LABELS = {"d": "D", "rgb": "RGB", "rgbd": "RGB-D"}
 MODALITY_ORDER = ("d", "rgb", "rgbd")
 SPLIT_LABELS = {"image": "Image-wise", "object": "Object-wise"}
 SIGMA_LABELS = {"pixels": "σ = T px", "relative": "σ = size / T"}
 ABLATION_LABELS = {(False, True, True): "no GGR", (True, False, True): "no RFBM",
                    (True, True, False): "no MDAFN", (True, True, True): "all"}
-MISSING = "—"
-SIGNIFICANCE = 0.05  # the family-wise level of the paired marks (Holm over a table's comparisons)
-
-
-# ----------------------------------------------------------------------------------------------- jobs
-def strip_prefix(key: str) -> str:
-    """``+a.b`` / ``++a.b`` / ``~a.b`` → ``a.b``."""
-    return key.lstrip("+~")
-
-
-def parse_overrides(lines: Iterable[str]) -> dict[str, str]:
-    """``["a.b=1", "+g/x=y"]`` → ``{"a.b": "1", "g/x": "y"}`` (prefixes dropped, deletions skipped)."""
-    parsed: dict[str, str] = {}
-    for line in lines:
-        if line.startswith("~") or "=" not in line:
-            continue
-        key, value = line.split("=", 1)
-        parsed[strip_prefix(key)] = value
-    return parsed
-
-
-def read_yaml(path: Path) -> Any:
-    """The YAML file's content, or None when it does not exist (interpolations are left as text)."""
-    return yaml.safe_load(path.read_text()) if path.is_file() else None
-
-
-def select(tree: Any, dotted: str) -> Any:
-    """``select({"a": {"b": 1}}, "a.b")`` → 1; None when a key is missing."""
-    node = tree
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
-
-
-@dataclass
-class Job:
-    """One job directory of a sweep: its setting and, when it finished, its metrics.
-
-    ``name`` is the directory relative to the sweep root (``<root name>/<job>``), for messages.
-    """
-
-    directory: Path
-    name: str
-    overrides: dict[str, str]
-    config: dict[str, Any]
-    choices: dict[str, str]
-    metrics: dict[str, Any] | None
-    error: str | None = None
-
-    @property
-    def failed(self) -> bool:
-        return self.error is not None
-
-    def value(self, key: str) -> Any:
-        """A setting: an override if the job had one, else the config-group choice, else the config value."""
-        if key in self.overrides:
-            return yaml.safe_load(self.overrides[key]) if self.overrides[key] != "" else ""
-        if key in self.choices:
-            return self.choices[key]
-        return select(self.config, key)
-
-
-def job_error(metrics: dict[str, Any] | None, required: Sequence[str]) -> str | None:
-    """Why a job counts as failed (None when it has every ``required`` dotted key)."""
-    if metrics is None:
-        return "no metrics.json (the job raised or did not finish)"
-    if metrics.get("failed"):
-        return f"failed: {str(metrics.get('error', 'no error message')).splitlines()[0]}"
-    for key in required:
-        if select(metrics, key) is None:
-            return f"metrics.json has no {key}"
-    return None
-
-
-def _job_sort_key(path: Path) -> tuple:
-    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in path.parts)
-
-
-def find_jobs(roots: Sequence[Path | str], required: Sequence[str] = ("test.acc",)) -> list[Job]:
-    """Every job under the sweep directories ``roots``, in directory order (numeric job numbers)."""
-    jobs: list[Job] = []
-    for root in map(Path, roots):
-        if not root.is_dir():
-            raise FileNotFoundError(f"{root}: no such sweep directory")
-        found = {p.parent.parent for p in root.rglob(".hydra/overrides.yaml")}
-        found |= {p.parent for p in root.rglob("metrics.json")}
-        for directory in sorted(found, key=lambda p: _job_sort_key(p.relative_to(root))):
-            metrics_path = directory / "metrics.json"
-            metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else None
-            override_lines = read_yaml(directory / ".hydra" / "overrides.yaml")
-            if override_lines is None and metrics is not None:
-                override_lines = metrics.get("overrides", [])
-            hydra_cfg = read_yaml(directory / ".hydra" / "hydra.yaml") or {}
-            jobs.append(Job(
-                directory=directory,
-                name=str(Path(root.name) / directory.relative_to(root)),
-                overrides=parse_overrides(override_lines or []),
-                config=read_yaml(directory / ".hydra" / "config.yaml") or {},
-                choices=dict(select(hydra_cfg, "hydra.runtime.choices") or {}),
-                metrics=metrics,
-                error=job_error(metrics, required),
-            ))
-    return jobs
-
-
-def varying_keys(jobs: Sequence[Job], exclude: Iterable[str] = REPLICATE_KEYS) -> list[str]:
-    """Override keys whose value differs between jobs (absent counts as a value), in first-seen order.
-
-    ``hydra.*`` keys and the replicate keys (seeds, folds) are not setting keys.
-    """
-    excluded = set(exclude)
-    keys: list[str] = []
-    for job in jobs:
-        keys.extend(k for k in job.overrides if k not in keys)
-    return [k for k in keys if k not in excluded and not k.startswith("hydra.")
-            and len({job.overrides.get(k) for job in jobs}) > 1]
-
-
-# ----------------------------------------------------------------------------------------------- stats
-@dataclass
-class Cell:
-    """The runs of one setting: values of the finished ones (with their test image counts, where their
-    ``metrics.json`` has ``n.test``), the finished jobs themselves, and the count of the failed ones."""
-
-    values: list[float] = field(default_factory=list)
-    failed: int = 0
-    counts: list[tuple[int, int] | None] = field(default_factory=list)
-    jobs: list[Job] = field(default_factory=list)
-
-    @property
-    def runs(self) -> int:
-        return len(self.values) + self.failed
-
-    @property
-    def mean(self) -> float | None:
-        return statistics.fmean(self.values) if self.values else None
-
-    @property
-    def std(self) -> float | None:
-        return statistics.stdev(self.values) if len(self.values) > 1 else None
-
-    @property
-    def pooled(self) -> tuple[int, int] | None:
-        """``(right, images)`` summed over the finished runs; None unless every one has its count."""
-        if not self.counts or any(c is None for c in self.counts):
-            return None
-        return sum(c[0] for c in self.counts), sum(c[1] for c in self.counts)
-
-    def format(self, digits: int = 1) -> str:
-        """``"97.2 ± 0.8 (35/36; 95 % CI 85.8-99.5)"`` (one run: no ``± std``; no counts: no parenthesis;
-        none finished: ``"—"``)."""
-        if self.mean is None:
-            return MISSING
-        text = f"{self.mean:.{digits}f}"
-        text = text if self.std is None else f"{text} ± {self.std:.{digits}f}"
-        if self.pooled is not None and self.pooled[1]:
-            right, images = self.pooled
-            low, high = wilson_interval(right, images)
-            text += f" ({right}/{images}; 95 % CI {100 * low:.{digits}f}-{100 * high:.{digits}f})"
-        return text
-
-    def format_runs(self) -> str:
-        """``"5"`` or ``"4 + 1 failed"``."""
-        return str(len(self.values)) + (f" + {self.failed} failed" if self.failed else "")
-
-
-def test_count(metrics: dict) -> tuple[int, int] | None:
-    """``(test images right, test images)`` of a run (``test.acc`` × ``n.test``), None without ``n.test``."""
-    n = select(metrics, "n.test")
-    if n is None:
-        return None
-    return round(float(metrics["test"]["acc"]) * int(n)), int(n)
-
-
-def collect(jobs: Sequence[Job], key: Callable[[Job], tuple], metric: Callable[[dict], float],
-            count: Callable[[dict], tuple[int, int] | None] = test_count) -> dict[tuple, Cell]:
-    """Group jobs by ``key(job)``; each cell holds ``metric(metrics)`` and ``count(metrics)`` of its finished
-    jobs, and the jobs."""
-    cells: dict[tuple, Cell] = {}
-    for job in jobs:
-        cell = cells.setdefault(key(job), Cell())
-        if job.failed:
-            cell.failed += 1
-        else:
-            cell.values.append(float(metric(job.metrics)))
-            try:
-                cell.counts.append(count(job.metrics))
-            except (KeyError, TypeError, ValueError):
-                cell.counts.append(None)
-            cell.jobs.append(job)
-    return cells
-
-
-def test_accuracy_percent(metrics: dict) -> float:
-    """``test.acc`` (a fraction) in percent."""
-    return 100.0 * float(metrics["test"]["acc"])
-
-
-# ----------------------------------------------------------------------------------------------- paired
-def replicate(job: Job) -> tuple:
-    """The replicate a job is (its seed and fold): the runs of two settings with equal replicates saw the same
-    test images and are paired."""
-    return tuple(str(job.value(key)) for key in sorted(REPLICATE_KEYS))
-
-
-def paired_against(cell: Cell, reference: Cell) -> dict[str, Any] | None:
-    """The row's runs against the reference's, paired by replicate through their ``predictions.csv`` and pooled
-    (`effgrasp.compare.summarize` of the summed 2 × 2 tables), plus ``pairs`` (runs paired), ``per_run`` (each
-    pair's difference, a fraction, in replicate order: the spread over seeds that the pooled p leaves out) and
-    ``skipped`` (why a run was not paired); None when no run pairs."""
-    by_replicate = {replicate(job): job for job in reference.jobs}
-    tables, per_run, skipped = [], [], []
-    for job in sorted(cell.jobs, key=replicate):
-        partner = by_replicate.get(replicate(job))
-        if partner is None:
-            skipped.append(f"`{job.name}`: no reference run of its seed and fold")
-            continue
-        files = [job.directory / PREDICTIONS_FILE, partner.directory / PREDICTIONS_FILE]
-        missing = [f for f in files if not f.is_file()]
-        if missing:
-            skipped.append(f"`{job.name}`: no {PREDICTIONS_FILE} in {', '.join(str(f.parent) for f in missing)}")
-            continue
-        try:
-            table = paired_table(*aligned_decisions(read_predictions(files[0]), read_predictions(files[1]),
-                                                    job.name, partner.name))
-        except InputError as err:
-            skipped.append(f"`{job.name}`: {err}")
-            continue
-        tables.append(table)
-        per_run.append((table["only_a"] - table["only_b"]) / table["n"] if table["n"] else math.nan)
-    if not tables:
-        return {"skipped": skipped} if skipped else None
-    return {**summarize(pool_tables(tables)), "pairs": len(tables), "per_run": per_run, "skipped": skipped}
-
-
-def holm_significant(p_values: Sequence[float], level: float = SIGNIFICANCE) -> list[bool]:
-    """Holm's step-down rule: the i-th smallest of m p-values is significant when it and every smaller one lie
-    below ``level / (m - rank)``; controls the chance of any false mark among the m at ``level``."""
-    order = sorted(range(len(p_values)), key=lambda i: p_values[i])
-    marks = [False] * len(p_values)
-    for rank, i in enumerate(order):
-        if p_values[i] >= level / (len(p_values) - rank):
-            break
-        marks[i] = True
-    return marks
-
-
-def format_paired(summary: dict[str, Any] | None, significant: bool, reference_label: str) -> str:
-    """``"-30.0 (-44.1 to -14.4), p = 0.000488 *; per run -40.0, -20.0"``: the row minus the reference in points,
-    Newcombe's 95 % interval, the exact McNemar p of the pooled pairs, each pair's own difference (with more than
-    one); ``"reference"`` / ``"—"`` (not paired)."""
-    if summary == "reference":
-        return reference_label
-    if not isinstance(summary, dict) or "p_value" not in summary:
-        return MISSING
-    low, high = summary["ci95"]
-    mark = " *" if significant else ""
-    text = f"{100 * summary['difference']:.1f} ({100 * low:.1f} to {100 * high:.1f}), p = {summary['p_value']:.3g}{mark}"
-    if len(summary.get("per_run", [])) > 1:
-        text += "; per run " + ", ".join(f"{100 * d:+.1f}" for d in summary["per_run"])
-    return text
-
-
-def paired_column(cells: dict[tuple, Cell], keys: Sequence[tuple], reference_of: Callable[[tuple], tuple | None]
-                  ) -> tuple[dict[tuple, Any], dict[tuple, bool], list[str]]:
-    """Each row key's paired comparison with its reference row (``reference_of(key)``; the reference itself gets
-    ``"reference"``), Holm's marks over the comparisons made, and notes on the runs left unpaired."""
-    summaries: dict[tuple, Any] = {}
-    notes: list[str] = []
-    for key in keys:
-        ref_key = reference_of(key)
-        if ref_key is None or ref_key not in cells or key not in cells:
-            summaries[key] = None
-        elif ref_key == key:
-            summaries[key] = "reference"
-        else:
-            summaries[key] = paired_against(cells[key], cells[ref_key])
-            notes.extend((summaries[key] or {}).get("skipped", []))
-    tested = [k for k, v in summaries.items() if isinstance(v, dict) and "p_value" in v]
-    marks = dict(zip(tested, holm_significant([summaries[k]["p_value"] for k in tested]), strict=True))
-    return summaries, marks, notes
-
-
-def paired_record(summary: Any, prefix: str = "vs_ref") -> dict[str, Any]:
-    """The CSV fields of a paired comparison (empty when there is none)."""
-    if not isinstance(summary, dict) or "p_value" not in summary:
-        return {f"{prefix}_{k}": None for k in ("difference", "low", "high", "p", "only_row", "only_ref", "pairs",
-                                                "per_run")}
-    return {f"{prefix}_difference": 100 * summary["difference"], f"{prefix}_low": 100 * summary["ci95"][0],
-            f"{prefix}_high": 100 * summary["ci95"][1], f"{prefix}_p": summary["p_value"],
-            f"{prefix}_only_row": summary["only_a"], f"{prefix}_only_ref": summary["only_b"],
-            f"{prefix}_pairs": summary["pairs"],
-            f"{prefix}_per_run": " ".join(f"{100 * d:+.1f}" for d in summary["per_run"])}
-
-
-PAIRED_NOTE = ("Paired: the row minus the reference in points on the same test images (its runs paired with the "
-               "reference's of the same seed and fold through their predictions.csv, pooled over the pairs), "
-               "Newcombe's 95 % interval for paired proportions, exact McNemar p; * below 5 % after Holm's "
-               "correction over the table's comparisons. The pooled test compares these trained nets on these "
-               "images: it leaves out how much a net varies with its training seed, which the per-run "
-               "differences show.")
 
 
 def format_paper(value: float | None) -> str:

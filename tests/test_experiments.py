@@ -18,10 +18,11 @@ from omegaconf import DictConfig, OmegaConf
 import effgrasp.config  # noqa: F401  (registers the ``channels`` resolver)
 from effgrasp.models.blocks import count_parameters
 from experiments import paper
+from experiments.jobs import find_jobs, varying_keys
 from experiments.model_size import measure
 from experiments.plot_scale_factor import plot_scale_factor
 from experiments.reproduce_mini import sweep_jobs
-from experiments.tables import build_table, find_jobs, main, varying_keys
+from experiments.tables import build_table, main
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "sweeps"
 TINY = ["data=synthetic", "model=effgrasp_lite", "data.output_size=96", "trainer.max_epochs=1",
