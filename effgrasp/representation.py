@@ -28,10 +28,11 @@ from effgrasp.geometry import wrap_angle
 
 MAP_KEYS = ("q", "cos", "sin", "width")  # the four maps, in this order everywhere (targets, net, loss, viz)
 _INSIDE_TOL_PX = 1e-4  # pixels on the rectangle border (within rounding) count as inside
-_Q_SCALE = float(2**24)  # q is stored on a 2^-24 grid (float32 resolution near 1)
+Q_SCALE = float(2**24)  # q is stored on a 2^-24 grid (float32 resolution near 1)
 
 
-def _empty_maps(shape: tuple[int, int]) -> dict[str, torch.Tensor]:
+def empty_maps(shape: tuple[int, int]) -> dict[str, torch.Tensor]:
+    """The four maps (`MAP_KEYS`) of an image without grasps: ``(H, W)`` float32 zeros each."""
     h, w = shape
     return {key: torch.zeros(h, w, dtype=torch.float32) for key in MAP_KEYS}
 
@@ -40,7 +41,7 @@ _ARANGE_CACHE_MAX = 1 << 21  # longest cached arange (elements); longer ones are
 _arange_cache: dict[str, np.ndarray] = {}
 
 
-def _arange(n: int, dtype: type = np.int64) -> np.ndarray:
+def cached_arange(n: int, dtype: type = np.int64) -> np.ndarray:
     """``np.arange(n, dtype=dtype)``, served from a per-process cache (read-only slices) for n <= 2^21."""
     if n > _ARANGE_CACHE_MAX:
         return np.arange(n, dtype=dtype)
@@ -133,7 +134,7 @@ def span_table(
         return None
     # Spans, grasp-major: grasp index gi and image row ys of each.
     gi = np.repeat(np.arange(g.shape[0]), n_rows)
-    ys = _arange(n_span) - np.repeat(np.cumsum(n_rows) - n_rows - y0, n_rows)
+    ys = cached_arange(n_span) - np.repeat(np.cumsum(n_rows) - n_rows - y0, n_rows)
     dy = ys - cy[gi]
     c, s, hu, hv, cxs = ca[gi], sa[gi], half_u[gi], half_v[gi], cx[gi]
     tiny = 1e-12
@@ -178,7 +179,7 @@ def _span_keys(exponent: np.ndarray, counts: np.ndarray) -> np.ndarray:
     float32 >= 0, spans of ``counts`` pixels each, ids from 1): written as the two int32 halves of each key in
     place (little-endian), which costs two passes instead of four."""
     total = exponent.shape[0]
-    span_ids = np.repeat(_arange(len(counts) + 1, np.int32)[1:], counts)
+    span_ids = np.repeat(cached_arange(len(counts) + 1, np.int32)[1:], counts)
     if sys.byteorder != "little":
         key = (_E_BITS - exponent.view(np.int32)).astype(np.int64)
         key <<= 32
@@ -219,14 +220,14 @@ def _rasterise(
     h, w = int(shape[0]), int(shape[1])
     table = span_table(polygons, shape, kind, T, sigma)
     if table is None:
-        return _empty_maps((h, w))
+        return empty_maps((h, w))
     counts, total = table.counts, table.total
     # dx - tau = (column offset within the span) + psi, psi = x_lo - cx - tau: its whole part is added as an
     # integer (exactly) and its fraction in float32, so dx - tau carries float32's full relative precision
     psi = table.x_lo - table.cx - table.tau
     whole = np.rint(psi)
     shifted = np.repeat((table.start - whole).astype(np.int32), counts)
-    np.subtract(_arange(total, np.int32), shifted, out=shifted)  # offset within the span + whole(psi), exact
+    np.subtract(cached_arange(total, np.int32), shifted, out=shifted)  # offset within the span + whole(psi), exact
     exponent = shifted.astype(np.float32)
     exponent += np.repeat((psi - whole).astype(np.float32), counts)  # dx - tau
     exponent *= exponent
@@ -243,9 +244,9 @@ def _rasterise(
     q = (_E_BITS - (winner >> 32)).astype(np.int32).view(np.float32)
     np.negative(q, out=q)
     np.exp(q, out=q)
-    q *= np.float32(_Q_SCALE)
+    q *= np.float32(Q_SCALE)
     np.rint(q, out=q)
-    q *= np.float32(1.0 / _Q_SCALE)
+    q *= np.float32(1.0 / Q_SCALE)
     angle, length = table.angle, table.length
     per_pixel = {
         "q": q,
