@@ -22,8 +22,8 @@ import pybullet
 
 from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
-from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.labels import check_image_grasps
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.trials import grasp_trials
 from effgrasp.synth.world import Camera, connect, load_scene, render, reset_world, scene_depth
 
@@ -51,7 +51,7 @@ def random_candidates(scene_dir: Path, count: int, rng: np.random.Generator) -> 
     import cv2
 
     scene = load_scene(scene_dir)
-    camera, gripper = Camera.from_dict(scene["camera"]), Gripper.from_dict(scene["gripper"])
+    camera, gripper = Camera.from_dict(scene["camera"]), SceneGripper.from_dict(scene["gripper"])
     depth = scene_depth(scene)
     mask = cv2.imread(str(scene_dir / f"0_{scene['id']}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127
     cells = np.argwhere(mask)
@@ -91,12 +91,12 @@ def run(scenes: int, trial_scenes: int, per_class: int, objects: str = "test") -
                 if len(grasps) == 0:
                     continue
                 start = time.perf_counter()
-                results = grasp_trials(directory, grasps)
+                results = [trial.success for trial in grasp_trials(directory, grasps)]
                 trial_ms.append((time.perf_counter() - start) * 1000.0 / len(grasps))
                 outcomes[name] += results
             candidates, accepted = random_candidates(directory, per_class, rng)
             verdicts += list(accepted)
-            simulated += grasp_trials(directory, candidates)
+            simulated += [trial.success for trial in grasp_trials(directory, candidates)]
     pos = np.asarray(outcomes["positive"], dtype=bool)
     neg = np.asarray(outcomes["negative"], dtype=bool)
     return {"floor_ms": floor_ms, "seconds": seconds, "scenes": scenes, "grasps_per_scene": grasps_per_scene,

@@ -4,6 +4,8 @@
 # rectangle metric and simulated grasp trials, and writes metrics.json, results.md and PNGs.
 defaults:
   - paths: default
+  # the gripper the commands and the simulated trials are for (conf/gripper/)
+  - gripper: default
   - hydra: default
   - _self_
 

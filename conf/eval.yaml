@@ -3,6 +3,8 @@
 defaults:
   - data: cornell
   - trainer: cpu
+  # the gripper the commands and the simulated trials are for (conf/gripper/)
+  - gripper: default
   # no logger unless asked for (logger=csv|tensorboard|wandb): the figures go to metrics.json
   - logger: null
   - paths: default

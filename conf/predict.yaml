@@ -2,6 +2,8 @@
 #   effgrasp-predict ckpt_path=FILE rgb=FILE depth=FILE out=DIR
 defaults:
   - paths: default
+  # the gripper the commands and the simulated trials are for (conf/gripper/)
+  - gripper: default
   - hydra: default
   - _self_
 

@@ -20,7 +20,10 @@ For each pair and for the pool of all pairs (their 2 × 2 tables summed):
   probability ½ (`mcnemar_exact`), i.e. the chance, were A and B equally good, of a split of the discordant
   images at least this uneven;
 - with ``--images``, the discordant images by name: those only A gets right and those only B does
-  (`discordant_images`), to look at what each side sees that the other misses.
+  (`discordant_images`), to look at what each side sees that the other misses;
+- when both sides' files carry simulated-trial columns (``effgrasp-eval sgt=true``, the demo:
+  `effgrasp.predictions.TRIAL_COLUMNS`), the same for the trials: whether each image's executed grasp lifted
+  its object (``trial_success``), paired image by image.
 
 Pooling sums the tables, so it treats every (image, pair) as one unit. Over folds (disjoint images) that is
 exact; over seeds on the same test images an image counts once per seed, and an image that one setting finds
@@ -168,8 +171,10 @@ def summarize(table: Mapping[str, int]) -> dict[str, Any]:
 
 
 def decisions_by_path(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapping[str, Any]],
-                      name_a: str = "A", name_b: str = "B") -> tuple[list[str], list[int], list[int]]:
-    """The images two prediction files share, sorted by ``path``, with each file's top-1 decision (0 / 1) on them.
+                      name_a: str = "A", name_b: str = "B", column: str = "top1_correct"
+                      ) -> tuple[list[str], list[int], list[int]]:
+    """The images two prediction files share, sorted by ``path``, with each file's decision (0 / 1) on them:
+    ``column`` (the top-1's, or ``trial_success``: the simulated trial's).
 
     Raises `InputError` (one line) naming the first image, in path order, that one file has and the other has
     not, or an image that a file holds twice."""
@@ -179,7 +184,7 @@ def decisions_by_path(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Mapp
         for row in rows:
             if row["path"] in by_path:
                 raise InputError(f"{name}: the image {row['path']} appears twice")
-            by_path[row["path"]] = int(row["top1_correct"])
+            by_path[row["path"]] = int(row[column])
         tables.append(by_path)
     only = sorted(set(tables[0]) ^ set(tables[1]))
     if only:
@@ -214,17 +219,11 @@ def compare_predictions(rows_a: Sequence[Mapping[str, Any]], rows_b: Sequence[Ma
     return summarize(paired_table(*aligned_decisions(rows_a, rows_b, name_a, name_b)))
 
 
-def compare_runs(runs_a: Sequence[Path | str], runs_b: Sequence[Path | str], images: bool = False) -> dict[str, Any]:
-    """Pair ``runs_a[i]`` with ``runs_b[i]`` (run folders or predictions files); every pair's summary and the
-    pooled one: ``{"pairs": [{"a", "b", ...summarize}], "pooled": summarize}``. With ``images`` each pair also
-    holds ``"only_a_images"`` and ``"only_b_images"``: the paths of its discordant images (`discordant_images`)."""
-    if len(runs_a) != len(runs_b) or not runs_a:
-        raise InputError(f"pair each A with one B: got {len(runs_a)} A run(s) and {len(runs_b)} B run(s)")
+def _pair_summaries(files: Sequence[tuple[Path, Path]], rows: Mapping[Path, list], images: bool,
+                    column: str) -> dict[str, Any]:
     pairs, tables = [], []
-    for a, b in zip(runs_a, runs_b, strict=True):
-        file_a, file_b = predictions_file(a), predictions_file(b)
-        paths, a_correct, b_correct = decisions_by_path(read_predictions(file_a), read_predictions(file_b),
-                                                        str(file_a), str(file_b))
+    for file_a, file_b in files:
+        paths, a_correct, b_correct = decisions_by_path(rows[file_a], rows[file_b], str(file_a), str(file_b), column)
         table = paired_table(a_correct, b_correct)
         tables.append(table)
         pairs.append({"a": str(file_a), "b": str(file_b), **summarize(table)})
@@ -232,6 +231,21 @@ def compare_runs(runs_a: Sequence[Path | str], runs_b: Sequence[Path | str], ima
             found = discordant_images(paths, a_correct, b_correct)
             pairs[-1].update(only_a_images=found["only_a"], only_b_images=found["only_b"])
     return {"pairs": pairs, "pooled": summarize(pool_tables(tables))}
+
+
+def compare_runs(runs_a: Sequence[Path | str], runs_b: Sequence[Path | str], images: bool = False) -> dict[str, Any]:
+    """Pair ``runs_a[i]`` with ``runs_b[i]`` (run folders or predictions files); every pair's summary and the
+    pooled one: ``{"pairs": [{"a", "b", ...summarize}], "pooled": summarize}``, and ``"trials"`` (the same
+    record of ``trial_success``) when every file has simulated-trial columns. With ``images`` each pair also
+    holds ``"only_a_images"`` and ``"only_b_images"``: the paths of its discordant images (`discordant_images`)."""
+    if len(runs_a) != len(runs_b) or not runs_a:
+        raise InputError(f"pair each A with one B: got {len(runs_a)} A run(s) and {len(runs_b)} B run(s)")
+    files = [(predictions_file(a), predictions_file(b)) for a, b in zip(runs_a, runs_b, strict=True)]
+    rows = {file: read_predictions(file) for pair in files for file in pair}
+    result = _pair_summaries(files, rows, images, "top1_correct")
+    if all(found and "trial_success" in found[0] for found in rows.values()):
+        result["trials"] = _pair_summaries(files, rows, images, "trial_success")
+    return result
 
 
 def format_difference(summary: Mapping[str, Any]) -> str:
@@ -258,35 +272,46 @@ def short_names(files: Sequence[str]) -> list[str]:
     return ["/".join(f[shared:]) or str(Path(*f)) for f in folders]
 
 
-def markdown(result: Mapping[str, Any], names: tuple[str, str] = ("A", "B")) -> str:
-    """The comparison as a Markdown table: one row per pair and a pooled row (when there are several pairs)."""
+def _table_lines(part: Mapping[str, Any], labels: Sequence[str], names: tuple[str, str], what: str) -> list[str]:
     a, b = names
-    header = (f"| pair | images | both right | only {a} | only {b} | both wrong | {a} top-1 | {b} top-1 | "
-              f"{a} − {b} | exact McNemar |")
-    lines = [f"# Paired comparison: {a} against {b}", "", header, "|" + "---|" * 10]
-    labels_a = short_names([p["a"] for p in result["pairs"]])
-    labels_b = short_names([p["b"] for p in result["pairs"]])
-    pair_labels = [f"`{la}` vs `{lb}`" for la, lb in zip(labels_a, labels_b, strict=True)]
-    rows = list(zip(pair_labels, result["pairs"], strict=True))
+    lines = [f"| pair | images | both right | only {a} | only {b} | both wrong | {a} {what} | {b} {what} | "
+             f"{a} − {b} | exact McNemar |", "|" + "---|" * 10]
+    rows = list(zip(labels, part["pairs"], strict=True))
     if len(rows) > 1:
-        rows.append((f"**pooled ({len(rows)} pairs)**", result["pooled"]))
+        rows.append((f"**pooled ({len(rows)} pairs)**", part["pooled"]))
     for label, s in rows:
         lines.append(f"| {label} | {s['n']} | {s['both']} | {s['only_a']} | {s['only_b']} | {s['neither']} | "
                      f"{rate_with_interval(s['correct_a'], s['n'])} | {rate_with_interval(s['correct_b'], s['n'])} | "
                      f"{format_difference(s)} | {format_p(s['p_value'])} |")
+    return lines
+
+
+def markdown(result: Mapping[str, Any], names: tuple[str, str] = ("A", "B")) -> str:
+    """The comparison as a Markdown table: one row per pair and a pooled row (when there are several pairs);
+    a second table for the simulated trials when the result has them."""
+    a, b = names
+    labels_a = short_names([p["a"] for p in result["pairs"]])
+    labels_b = short_names([p["b"] for p in result["pairs"]])
+    pair_labels = [f"`{la}` vs `{lb}`" for la, lb in zip(labels_a, labels_b, strict=True)]
+    lines = [f"# Paired comparison: {a} against {b}", "", *_table_lines(result, pair_labels, names, "top-1")]
+    if "trials" in result:
+        lines += ["", "## Simulated grasp trials (the executed grasp lifted its object)", "",
+                  *_table_lines(result["trials"], pair_labels, names, "trial success")]
+    several = len(pair_labels) > 1
     lines += ["", f"- {a}: " + ", ".join(f"`{p['a']}`" for p in result["pairs"]),
               f"- {b}: " + ", ".join(f"`{p['b']}`" for p in result["pairs"]),
-              "- Top-1 with its Wilson 95 % interval; the difference with Newcombe's hybrid score interval for paired "
-              "proportions (1998, method 10); p: exact McNemar test (two-sided binomial test of the discordant "
-              "images at ½)."]
-    if len(rows) > 1:
+              ("- Top-1 and trial success, each" if "trials" in result else "- Top-1") + " with its Wilson 95 % "
+              "interval; the difference with Newcombe's hybrid score interval for paired proportions (1998, method "
+              "10); p: exact McNemar test (two-sided binomial test of the discordant images at ½)."]
+    if several:
         lines.append("- Pooled: the pairs' tables summed, each (image, pair) one unit (exact over disjoint folds; "
                      "over seeds on the same images somewhat too confident).")
-    if any("only_a_images" in p for p in result["pairs"]):
-        lines += ["", "## The images only one side gets right", ""]
-        several = len(pair_labels) > 1
-        lines += [line for label, pair in zip(pair_labels, result["pairs"], strict=True)
-                  for line in discordant_lines(pair, (a, b), label if several else "")]
+    for title, part in (("The images only one side gets right", result),
+                        ("The images only one side's trial lifts", result.get("trials"))):
+        if part and any("only_a_images" in p for p in part["pairs"]):
+            lines += ["", f"## {title}", ""]
+            lines += [line for label, pair in zip(pair_labels, part["pairs"], strict=True)
+                      for line in discordant_lines(pair, (a, b), label if several else "")]
     return "\n".join(lines) + "\n"
 
 

@@ -8,8 +8,9 @@
 2. Trains ``model`` (default ``effgrasp_lite``) with `effgrasp.train.train` on ``data=synthetic``: the
    checkpoint is chosen on val (held-out scenes of the training objects); the test part is the
    unseen-object scenes, evaluated once.
-3. Re-evaluates that checkpoint on the test scenes with simulated grasp trials of every top-1 grasp
-   (`effgrasp.eval.evaluate` with ``sgt=true``).
+3. Re-evaluates that checkpoint on the test scenes with simulated grasp trials of the grasp the detector
+   executes on each (`effgrasp.eval.evaluate` with ``sgt=true``: the command planned from the top-k, the depth
+   map and the ``gripper`` group, `effgrasp.gripper`), each trial's outcome and cause in ``predictions.csv``.
 4. Writes into its run directory ``metrics.json``, ``results.md`` (the figures with counts and Wilson
    intervals, and whether each met its goal in ``conf/demo.yaml``'s ``goals``) and, for a few test scenes, PNGs
    of the input, the predicted q / angle / width maps and the top grasp; prints where they are.
@@ -46,6 +47,11 @@ def train_overrides(cfg: DictConfig, run_dir: Path) -> list[str]:
         f"paths.output_dir={run_dir / 'train'}",
         *cfg.train_overrides,
     ]
+
+
+def gripper_overrides(cfg: DictConfig) -> list[str]:
+    """The demo's ``gripper`` node as eval overrides (``gripper.KEY=VALUE``), so that its trials use it."""
+    return [f"gripper.{key}={value}" for key, value in OmegaConf.to_container(cfg.gripper, resolve=True).items()]
 
 
 def save_figures(ckpt: str, data_dir: Path, run_dir: Path, count: int) -> list[Path]:
@@ -85,7 +91,9 @@ def results_table(metrics: dict, goals: dict[str, float]) -> str:
         ("val top-1 (held-out scenes, training objects)", val.get("acc"), n.get("val"), None),
         ("test top-1 (unseen objects)", test.get("acc"), n.get("test"), goals.get("acc")),
         ("test top-5 (unseen objects)", test.get("acc_topk"), n.get("test"), None),
-        ("test SGT success of top-1 (unseen objects)", test.get("sgt"), n.get("test"), goals.get("sgt")),
+        ("test simulated-trial success of the executed grasp (unseen objects)", test.get("sgt"), n.get("test"),
+         goals.get("sgt")),
+        ("test top-1 of the executed grasp (rectangle metric)", test.get("sgt_rect"), n.get("test"), None),
     ]
     lines = ["| figure | value | goal |", "| --- | --- | --- |"]
     for name, value, count, goal in rows:
@@ -98,6 +106,11 @@ def results_table(metrics: dict, goals: dict[str, float]) -> str:
         verdict = "" if goal is None else f"≥ {100 * goal:.0f} %: " + (
             "n/a" if value is None else "met" if value >= goal else "**not met**")
         lines.append(f"| {name} | {shown} | {verdict} |")
+    causes = test.get("sgt_causes") or {}
+    failed = {cause: count for cause, count in causes.items() if cause != "success"}
+    if causes:
+        lines += ["", "Failed trials by cause: " + (", ".join(f"{cause} {count}" for cause, count in failed.items())
+                                                    or "none") + " (effgrasp/synth/trials.py)."]
     lines += ["", f"Scenes: {n.get('train')} train, {n.get('val')} val, {n.get('test')} test (unseen objects). "
               f"Parameters: {metrics['params']:,}. Wall time: {metrics['seconds']:.0f} s."]
     return "\n".join(lines) + "\n"
@@ -121,13 +134,14 @@ def demo(cfg: DictConfig) -> dict:
     ckpt = trained["checkpoint"] or str(run_dir / "train" / "checkpoints" / "last.ckpt")
     eval_cfg = compose(config_name="eval", overrides=[
         f"ckpt_path={ckpt}", "data=synthetic", f"data.root={data_dir / 'train'}",
-        f"data.test_root={data_dir / 'test'}", "split=test", "sgt=true", f"paths.output_dir={run_dir / 'eval'}"])
+        f"data.test_root={data_dir / 'test'}", "split=test", "sgt=true", f"paths.output_dir={run_dir / 'eval'}",
+        *gripper_overrides(cfg)])
     evaluated = evaluate(eval_cfg)
     figures = save_figures(ckpt, data_dir, run_dir, int(cfg.figures))
 
     metrics = {
         "val": trained["val"],
-        "test": {**trained["test"], "sgt": evaluated["test"].get("sgt")},
+        "test": {**trained["test"], **{key: evaluated["test"].get(key) for key in ("sgt", "sgt_causes", "sgt_rect")}},
         "n": trained["n"],
         "params": trained["params"],
         "checkpoint": ckpt,

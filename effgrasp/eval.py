@@ -1,13 +1,15 @@
 """``effgrasp-eval``: evaluate a checkpoint on one split and write ``metrics.json`` and ``predictions.csv``.
 
-    effgrasp-eval ckpt_path=FILE data=cornell data.root=PATH split=test|val|all [sgt=true] [gallery=N]
+    effgrasp-eval ckpt_path=FILE data=cornell data.root=PATH split=test|val|all [sgt=true [gripper=NAME]] [gallery=N]
 
 For ``split=test`` or ``val`` the split settings (split kind, folds, fold, val fraction, seed),
 the modality, the output size and the representation come from the checkpoint, so the parts are
 exactly the ones the training run used; ``data.root`` and the loader settings come from the
 command line. ``split=all`` evaluates every sample under ``data.root`` (a dataset the model never
-saw). ``sgt=true`` adds simulated grasp trials of each image's top-1 grasp (scenes made by
-``effgrasp-synth``, which carry a ``scene.json``).
+saw). ``sgt=true`` adds simulated grasp trials (scenes made by ``effgrasp-synth``, which carry a
+``scene.json``) of the grasp the detector executes on each image: the command planned from the decoded top-k,
+the scene's depth and the ``gripper`` config group (`effgrasp.gripper`; the same the detector and
+``effgrasp-predict`` use), its outcome and first cause of failure per image in ``predictions.csv``.
 
 Beside ``metrics.json`` the run folder gets ``predictions.csv`` (one row per image: its file, the top-1 grasp
 in source pixels, the metric's decision and the overlap with the nearest ground truth) and
@@ -37,9 +39,10 @@ from effgrasp.config import (
     write_json,
 )
 from effgrasp.errors import ConfigError, DatasetError
+from effgrasp.gripper import Gripper
 from effgrasp.models.blocks import count_parameters
 from effgrasp.module import GraspModule
-from effgrasp.predictions import write_predictions
+from effgrasp.predictions import TRIAL_COLUMNS, write_predictions
 from effgrasp.runs import instantiate_group, stage_figures
 
 log = logging.getLogger("effgrasp.eval")
@@ -68,27 +71,46 @@ def data_config_for(cfg_data: DictConfig, saved: dict[str, Any], split: str) -> 
     return data
 
 
-def simulated_trials(predictions: dict[str, Any]) -> float:
-    """SGT success rate (fraction in [0, 1]) of the top-1 grasps of an evaluation's prediction rows.
+def simulated_trials(predictions: dict[str, Any], gripper: Gripper, depth: str = "perfect") -> dict[str, Any]:
+    """Simulated grasp trials of the grasp the detector executes on each image of an evaluation.
 
-    ``predictions``: `effgrasp.predictions.join_columns` columns (``path`` and the top-1 ``cx, cy, angle,
-    length, jaw, score`` in the source image's pixels, i.e. the scene's own). Each grasp with a positive score
-    is tried in its scene (the folder of ``path``, which must hold the ``scene.json`` of ``effgrasp-synth``)
-    with `effgrasp.synth.trials.grasp_trial`; a row without a grasp (score <= 0) counts as a failure.
+    ``predictions``: `effgrasp.predictions.join_columns` columns (``path``, ``topk`` ``(B, k, 6)`` in the source
+    image's pixels, i.e. the scene's own, and ``topk_correct_each`` ``(B, k)``). For each image the command is
+    planned from the scene's ``depth`` file (``perfect`` or ``stereo``: the one the network read) with
+    ``gripper`` over the decoded top-k (`effgrasp.gripper.plan_grasps`), and the chosen grasp is tried in its
+    scene (the folder of ``path``, which must hold the ``scene.json`` of ``effgrasp-synth``) with
+    `effgrasp.synth.trials.planned_trial`; an image without a grasp counts as a failure (`NO_GRASP`).
+
+    Returns ``{"sgt": success rate in [0, 1], "sgt_causes": {cause: images}, "sgt_rect": the rectangle metric's
+    rate on the executed grasps, "columns": the `effgrasp.predictions.TRIAL_COLUMNS` per image}``.
     """
-    from effgrasp.synth.trials import grasp_trial
+    from effgrasp.synth.trials import NO_GRASP, planned_trial, planning_depth
 
-    outcomes = []
-    for i, path in enumerate(predictions.get("path", [])):
+    paths, topk, correct = predictions.get("path", []), predictions.get("topk"), predictions.get("topk_correct_each")
+    columns: dict[str, list] = {name: [] for name in TRIAL_COLUMNS}
+    causes: dict[str, int] = {}
+    for i, path in enumerate(paths):
         scene_dir = Path(path).parent
         if not (scene_dir / "scene.json").is_file():
             raise FileNotFoundError(f"sgt=true needs synthetic scenes: {scene_dir / 'scene.json'} is missing")
-        if float(predictions["score"][i]) <= 0:
-            outcomes.append(False)
-            continue
-        grasp = tuple(float(predictions[name][i]) for name in ("cx", "cy", "angle", "length", "jaw"))
-        outcomes.append(bool(grasp_trial(scene_dir, grasp)))
-    return sum(outcomes) / max(len(outcomes), 1)
+        outcome = planned_trial(scene_dir, topk[i], gripper, planning_depth(scene_dir, depth))
+        ran = outcome.opening_m is not None
+        rect = bool(correct[i, outcome.rank]) if outcome.cause != NO_GRASP else False
+        for name, value in zip(TRIAL_COLUMNS, (int(outcome.success), outcome.cause,
+                                               outcome.rank + 1 if outcome.cause != NO_GRASP else 0, int(rect),
+                                               outcome.opening_m if ran else None,
+                                               outcome.insertion_m if ran else None), strict=True):
+            columns[name].append(value)
+        causes[outcome.cause] = causes.get(outcome.cause, 0) + 1
+    n = max(len(paths), 1)
+    return {"sgt": sum(columns["trial_success"]) / n, "sgt_causes": dict(sorted(causes.items())),
+            "sgt_rect": sum(columns["trial_rect_correct"]) / n, "columns": columns}
+
+
+def trial_depth(data_cfg: DictConfig) -> str:
+    """Which depth file of the scenes the trials' commands are planned on: the one the dataset reads
+    (``data.dataset.depth`` of the Jacquard reader, ``perfect`` or ``stereo``; ``perfect`` by default)."""
+    return str(OmegaConf.select(data_cfg, "dataset.depth", default="perfect") or "perfect")
 
 
 def gallery_size(value: Any) -> int:
@@ -139,7 +161,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         if not predictions:
             raise DatasetError("sgt=true: the dataset's items carry no path and matrix (see effgrasp.data.datamodule."
                                "collate_grasps), so their top-1 grasps cannot be mapped to the scenes' pixels")
-        figures["sgt"] = simulated_trials(predictions)
+        trials = simulated_trials(predictions, Gripper.from_dict(cfg.get("gripper")), trial_depth(data_cfg))
+        predictions.update(trials.pop("columns"))
+        figures.update(trials)
 
     metrics = {
         split: figures,

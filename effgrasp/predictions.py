@@ -18,6 +18,12 @@ What a row holds (`PREDICTION_COLUMNS`):
   row ``top1_correct == (score > 0 and best_iou > iou_threshold and angle_diff_deg < angle_threshold_deg)``
   (`decision_from_columns`). An image without ground truth has ``best_iou`` 0 and the other two empty.
 - ``n_gt``: the ground-truth rectangles the metric saw (in the output crop).
+- With simulated trials (``effgrasp-eval sgt=true``, the demo), `TRIAL_COLUMNS` after those: ``trial_success``
+  (1: the executed grasp lifted an object), ``trial_cause`` (``success`` or the first failure,
+  `effgrasp.synth.trials.CAUSES`), ``trial_rank`` (which decoded grasp was executed, 1 = the top-1; 0: none),
+  ``trial_rect_correct`` (the rectangle metric's decision on that grasp, 0 when none), ``trial_opening_m`` and
+  ``trial_insertion_m`` (the pre-grasp opening, how far below the centre's surface the fingertips went; empty
+  when nothing was run).
 
 IoU and angle difference are measured where the metric measures them, in output pixels (a similarity
 transform keeps both). ``predictions_topk.csv`` holds every decoded grasp, ``(index, path, rank, cx, cy,
@@ -54,15 +60,18 @@ PREDICTIONS_FILE = "predictions.csv"
 TOPK_FILE = "predictions_topk.csv"
 PREDICTION_COLUMNS = ("index", "path", "object_id", "cx", "cy", "angle", "length", "jaw", "score", "top1_correct",
                       "topk_correct", "best_iou", "angle_diff_deg", "gt_distance", "n_gt")
+TRIAL_COLUMNS = ("trial_success", "trial_cause", "trial_rank", "trial_rect_correct", "trial_opening_m",
+                 "trial_insertion_m")
 TOPK_COLUMNS = ("index", "path", "rank", "cx", "cy", "angle", "length", "jaw", "score", "correct")
 GRASP_FIELDS = ("cx", "cy", "angle", "length", "jaw", "score")
 # Written with a fixed number of decimals (source pixels to 1/100, radians to 1e-5), the score to 6 significant
 # digits (its sign, which the decision needs, is kept however small); the decision columns best_iou and
 # angle_diff_deg exactly (shortest round-trip repr), so that the decision they imply is the metric's on every row.
 FORMATS = {"cx": ".2f", "cy": ".2f", "angle": ".5f", "length": ".2f", "jaw": ".2f", "score": ".6g",
-           "gt_distance": ".2f"}
-INTEGER_COLUMNS = ("index", "top1_correct", "topk_correct", "n_gt", "rank", "correct")
-TEXT_COLUMNS = ("path", "object_id")
+           "gt_distance": ".2f", "trial_opening_m": ".4f", "trial_insertion_m": ".4f"}
+INTEGER_COLUMNS = ("index", "top1_correct", "topk_correct", "n_gt", "rank", "correct", "trial_success", "trial_rank",
+                   "trial_rect_correct")
+TEXT_COLUMNS = ("path", "object_id", "trial_cause")
 
 
 def source_grasps(grasps: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
@@ -207,6 +216,8 @@ def join_columns(chunks: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 def _text(name: str, value: Any) -> str:
     if name in TEXT_COLUMNS:
         return str(value)
+    if value is None:
+        return ""
     if name in INTEGER_COLUMNS:
         return str(int(value))
     value = float(value)
@@ -224,11 +235,12 @@ def write_predictions(folder: Path | str, columns: Mapping[str, Any]) -> list[Pa
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / PREDICTIONS_FILE, folder / TOPK_FILE]
     n = len(columns["index"])
+    names = PREDICTION_COLUMNS + (TRIAL_COLUMNS if "trial_success" in columns else ())
     with paths[0].open("w", newline="") as handle:
         writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(PREDICTION_COLUMNS)
+        writer.writerow(names)
         for i in range(n):
-            writer.writerow([_text(name, columns[name][i]) for name in PREDICTION_COLUMNS])
+            writer.writerow([_text(name, columns[name][i]) for name in names])
     topk, each = columns["topk"], columns["topk_correct_each"]
     with paths[1].open("w", newline="") as handle:
         writer = csv.writer(handle, lineterminator="\n")
@@ -260,16 +272,24 @@ def predictions_file(path: Path | str) -> Path:
 
 def read_predictions(path: Path | str) -> list[dict[str, Any]]:
     """The rows of a ``predictions.csv`` (or of the one in a run folder ``path``), typed: integers for the
-    counts and decisions, floats (NaN for empty) for the rest, text for ``path`` and ``object_id``.
+    counts and decisions, floats (NaN for empty) for the rest, text for ``path``, ``object_id`` and
+    ``trial_cause``; the `TRIAL_COLUMNS` too when the file has them (all of them, else `InputError`).
 
     Raises `InputError` naming the file when a column of `PREDICTION_COLUMNS` is missing."""
     found = predictions_file(path)
     with found.open(newline="") as handle:
         reader = csv.DictReader(handle)
-        missing = [c for c in PREDICTION_COLUMNS if c not in (reader.fieldnames or [])]
+        fields = reader.fieldnames or []
+        missing = [c for c in PREDICTION_COLUMNS if c not in fields]
         if missing:
             raise InputError(f"{found}: not a predictions file (no column {', '.join(missing)})")
-        return [{name: _parse(name, row[name]) for name in PREDICTION_COLUMNS} for row in reader]
+        names = PREDICTION_COLUMNS
+        if any(c in fields for c in TRIAL_COLUMNS):
+            absent = [c for c in TRIAL_COLUMNS if c not in fields]
+            if absent:
+                raise InputError(f"{found}: trial columns without {', '.join(absent)} (written by an older effgrasp?)")
+            names = PREDICTION_COLUMNS + TRIAL_COLUMNS
+        return [{name: _parse(name, row[name]) for name in names} for row in reader]
 
 
 def decision_from_columns(row: Mapping[str, Any], angle_threshold_deg: float = 30.0,

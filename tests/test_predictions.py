@@ -278,3 +278,48 @@ def test_gallery_setting_must_be_a_count(value):
     with pytest.raises(ConfigError, match=r"^gallery=.*: expected a whole number of images >= 0"):
         gallery_size(value)
     assert gallery_size(0) == 0 and gallery_size(12) == 12
+
+
+def test_eval_with_trials_writes_each_images_outcome_and_compare_pairs_them(tiny_checkpoint, synthetic_root, tmp_path):
+    """``sgt=true``: one trial per image, its outcome, cause, executed rank and command in predictions.csv, the
+    same outcome a direct `planned_trial` of that row's top-k gives; metrics.json's sgt and causes count the
+    rows; effgrasp-compare pairs two such runs' trials (here the planned command against plan=false)."""
+    import json
+
+    import numpy as np
+
+    from effgrasp.compare import compare_runs, markdown
+    from effgrasp.eval import evaluate
+    from effgrasp.gripper import Gripper
+    from effgrasp.predictions import TOPK_FILE, TRIAL_COLUMNS
+    from effgrasp.synth.trials import CAUSES, NO_GRASP, planned_trial
+    from effgrasp.synth.world import Camera, load_scene
+
+    _, checkpoint = tiny_checkpoint
+    common = [f"ckpt_path={checkpoint}", "data=synthetic", f"data.root={synthetic_root / 'test'}", "split=all",
+              "sgt=true", "trainer.enable_progress_bar=false"]
+    planned = evaluate(compose_config("eval", common, tmp_path / "planned"))
+    evaluate(compose_config("eval", [*common, "gripper.plan=false"], tmp_path / "plain"))
+    rows = read_predictions(tmp_path / "planned")
+    assert list(rows[0])[-len(TRIAL_COLUMNS):] == list(TRIAL_COLUMNS) and len(rows) == 6
+    figures = json.loads((tmp_path / "planned" / "metrics.json").read_text())["all"]
+    assert figures["sgt"] == planned["all"]["sgt"] == sum(r["trial_success"] for r in rows) / 6
+    assert sum(figures["sgt_causes"].values()) == 6 and set(figures["sgt_causes"]) <= {*CAUSES, NO_GRASP}
+    topk: dict[str, list] = {}
+    for line in (tmp_path / "planned" / TOPK_FILE).read_text().splitlines()[1:]:
+        fields = line.split(",")
+        topk.setdefault(fields[1], []).append([float(v) for v in fields[3:9]])
+    for row in rows:
+        direct = planned_trial(Path(row["path"]).parent, np.array(topk[row["path"]]), Gripper())
+        assert (row["trial_cause"], row["trial_success"]) == (direct.cause, int(direct.success))
+        assert row["trial_rank"] == (direct.rank + 1 if direct.cause != NO_GRASP else 0)
+        # the CSV's grasps are rounded to 1/100 px: the profile's pixels may differ by one (one widening step)
+        pixel = direct.depth_m / Camera.from_dict(load_scene(Path(row["path"]).parent)["camera"]).fx if direct.depth_m else 0
+        assert (row["trial_opening_m"] == pytest.approx(direct.opening_m, abs=2 * pixel + 0.002)
+                if direct.opening_m is not None else math.isnan(row["trial_opening_m"]))
+        assert row["trial_rect_correct"] in (0, 1)
+    result = compare_runs([tmp_path / "planned"], [tmp_path / "plain"])
+    trials = result["trials"]["pooled"]
+    assert trials["n"] == 6 and trials["correct_a"] == sum(r["trial_success"] for r in rows)
+    assert result["pooled"]["only_a"] == result["pooled"]["only_b"] == 0  # the same top-1 rectangles
+    assert "## Simulated grasp trials" in markdown(result) and "A trial success" in markdown(result)

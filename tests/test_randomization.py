@@ -19,8 +19,8 @@ import yaml
 
 from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import read_grasps
-from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.randomize import Randomization, draw
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.sensors import range_factor, sensor_depth
 from effgrasp.synth.world import Camera, Table, add_object, connect, render, reset_world
 
@@ -213,7 +213,7 @@ def test_labels_on_objects_and_fingers_free_under_tilt(tmp_path: Path) -> None:
         prefix = directory / f"0_{directory.name}_"
         scene = json.loads((directory / "scene.json").read_text())
         camera, table, gripper = (Camera.from_dict(scene["camera"]), Table.from_dict(scene["table"]),
-                                  Gripper.from_dict(scene["gripper"]))
+                                  SceneGripper.from_dict(scene["gripper"]))
         depth = tifffile.imread(f"{prefix}perfect_depth.tiff")
         mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
         grasps = read_grasps(f"{prefix}grasps.txt")
@@ -376,7 +376,7 @@ def test_oblique_finite_table_depth_edges_floor_and_labels(tmp_path: Path) -> No
         prefix = directory / f"0_{directory.name}_"
         scene = json.loads((directory / "scene.json").read_text())
         camera, table, gripper = (Camera.from_dict(scene["camera"]), Table.from_dict(scene["table"]),
-                                  Gripper.from_dict(scene["gripper"]))
+                                  SceneGripper.from_dict(scene["gripper"]))
         assert table.finite and scene["randomization"]["camera"]["tilt_deg"] == 45.0
         depth = tifffile.imread(f"{prefix}perfect_depth.tiff").astype(np.float64)
         mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0

@@ -12,7 +12,7 @@ import pytest
 
 from effgrasp.synth.generate import generate_scenes, write_scene
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines
-from effgrasp.synth.gripper import Gripper
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.trials import grasp_trial, grasp_trials
 from effgrasp.synth.world import Camera, connect, load_scene
 
@@ -25,7 +25,7 @@ def _box_scene(root: Path, name: str, yaw: float, position: tuple[float, float])
                   position=[position[0], position[1], HALF[2] + 1e-4],
                   orientation=list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw])), rgba=[0.2, 0.6, 0.2, 1.0])
     try:
-        directory = write_scene(client, root, name, [record], Camera(), Gripper(), np.random.default_rng(0))
+        directory = write_scene(client, root, name, [record], Camera(), SceneGripper(), np.random.default_rng(0))
     finally:
         pybullet.disconnect(client)
     assert directory is not None
@@ -48,20 +48,20 @@ def test_good_grasp_across_box_succeeds(box: tuple[Path, Camera]) -> None:
     directory, camera = box
     u, v, scale = _pixel(camera, 0.02, -0.03, 2 * HALF[2])
     # long axis along world x = image x, so across is the image vertical: effgrasp angle π/2 (toward image up)
-    assert grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale))
-    assert grasp_trial(directory, (u, v, -math.pi / 2, 0.05 * scale))  # same grasp modulo π, no jaw given
+    assert grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale)).success
+    assert grasp_trial(directory, (u, v, -math.pi / 2, 0.05 * scale)).success  # same grasp modulo π, no jaw given
 
 
 def test_grasp_in_empty_space_fails(box: tuple[Path, Camera]) -> None:
     directory, camera = box
     u, v, scale = _pixel(camera, -0.12, 0.10, 0.0)
-    assert not grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale))
+    assert grasp_trial(directory, (u, v, math.pi / 2, 0.05 * scale, 0.02 * scale)).cause == "closed_on_nothing"
 
 
 def test_grasp_along_too_long_box_fails(box: tuple[Path, Camera]) -> None:
     directory, camera = box
     u, v, scale = _pixel(camera, 0.02, -0.03, 2 * HALF[2])
-    assert not grasp_trial(directory, (u, v, 0.0, 0.085 * scale, 0.02 * scale))
+    assert grasp_trial(directory, (u, v, 0.0, 0.085 * scale, 0.02 * scale)).cause == "approach_blocked"
 
 
 def test_grasp_trials_batch_equals_single_and_repeats(box: tuple[Path, Camera]) -> None:
@@ -70,10 +70,12 @@ def test_grasp_trials_batch_equals_single_and_repeats(box: tuple[Path, Camera]) 
     grasps = np.array([[u, v, math.pi / 2, 0.05 * scale, 0.02 * scale],
                        [u + 90, v, math.pi / 2, 0.05 * scale, 0.02 * scale],
                        [u, v, 0.0, 0.085 * scale, 0.02 * scale]])
-    expected = [True, False, False]
-    assert grasp_trials(directory, grasps) == expected
-    assert grasp_trials(load_scene(directory / "scene.json"), grasps) == expected
-    assert [grasp_trial(directory, g) for g in grasps] == expected
+    expected = ["success", "closed_on_nothing", "approach_blocked"]
+    assert [t.cause for t in grasp_trials(directory, grasps)] == expected
+    assert [t.cause for t in grasp_trials(load_scene(directory / "scene.json"), grasps)] == expected
+    assert [grasp_trial(directory, g).cause for g in grasps] == expected
+    # a trial is a function of its scene and grasp: the same grasps again, in the opposite order
+    assert [grasp_trial(directory, g) for g in grasps[::-1]][::-1] == grasp_trials(directory, grasps)
 
 
 def test_rotated_box_follows_angle_convention(tmp_path: Path) -> None:
@@ -83,10 +85,10 @@ def test_rotated_box_follows_angle_convention(tmp_path: Path) -> None:
     directory = _box_scene(tmp_path, "turned", yaw, (-0.01, 0.02))
     camera = Camera.from_dict(load_scene(directory)["camera"])
     u, v, scale = _pixel(camera, -0.01, 0.02, 2 * HALF[2])
-    assert grasp_trial(directory, (u, v, yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale))
-    assert not grasp_trial(directory, (u, v, yaw, 0.085 * scale, 0.02 * scale))
+    assert grasp_trial(directory, (u, v, yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale)).success
+    assert not grasp_trial(directory, (u, v, yaw, 0.085 * scale, 0.02 * scale)).success
     # the mirrored angle (the opposite sign convention) puts the fingers on the box
-    assert not grasp_trial(directory, (u, v, -yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale))
+    assert not grasp_trial(directory, (u, v, -yaw + math.pi / 2 - math.pi, 0.05 * scale, 0.02 * scale)).success
 
 
 def test_labelled_positives_mostly_succeed(tmp_path: Path) -> None:
@@ -96,7 +98,7 @@ def test_labelled_positives_mostly_succeed(tmp_path: Path) -> None:
     outcomes = []
     for directory in directories:
         grasps = grasps_from_jacquard_lines((directory / f"0_{directory.name}_grasps.txt").read_text())
-        outcomes += grasp_trials(directory, grasps[rng.choice(len(grasps), size=8, replace=False)])
+        outcomes += [t.success for t in grasp_trials(directory, grasps[rng.choice(len(grasps), size=8, replace=False)])]
     assert np.mean(outcomes) >= 0.8
 
 
@@ -109,10 +111,14 @@ def test_demo_results_table_says_whether_each_goal_was_met_with_counts_and_inter
 
     goals = {key: float(value) for key, value in compose_config("demo", []).goals.items()}
     assert set(goals) == {"acc", "sgt"} and all(0.0 < value < 1.0 for value in goals.values())
-    metrics = {"val": {"acc": 0.95}, "test": {"acc": 0.99, "acc_topk": 0.99, "sgt": 0.70},
+    metrics = {"val": {"acc": 0.95}, "test": {"acc": 0.99, "acc_topk": 0.99, "sgt": 0.70, "sgt_rect": 0.97,
+                                               "sgt_causes": {"success": 70, "approach_blocked": 25, "lost_in_lift": 5}},
                "n": {"train": 340, "val": 60, "test": 100}, "params": 296990, "seconds": 7332.0}
     table = results_table(metrics, {"acc": 0.85, "sgt": 0.80})
     assert "| test top-1 (unseen objects) | 99.0 % (99/100; 95 % CI 94.6-99.8) | ≥ 85 %: met |" in table
-    assert "| test SGT success of top-1 (unseen objects) | 70.0 % (70/100; 95 % CI 60.4-78.1) | ≥ 80 %: **not met** |" in table
+    assert ("| test simulated-trial success of the executed grasp (unseen objects) | 70.0 % (70/100; 95 % CI 60.4-78.1) "
+            "| ≥ 80 %: **not met** |") in table
+    assert "| test top-1 of the executed grasp (rectangle metric) | 97.0 % (97/100;" in table
+    assert "Failed trials by cause: approach_blocked 25, lost_in_lift 5 (" in table
     assert "95.0 % (57/60;" in table
     assert "≥ 65 %: met" in results_table(metrics, {"acc": 0.85, "sgt": 0.65})

@@ -15,8 +15,8 @@ import tifffile
 
 from effgrasp.synth.generate import generate_scenes, write_scene
 from effgrasp.synth.grasp_files import grasps_from_jacquard_lines, jacquard_lines
-from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.objects import object_family
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.world import Camera, connect
 
 FILES = ("RGB.png", "perfect_depth.tiff", "mask.png", "grasps.txt")
@@ -92,7 +92,7 @@ def test_grasp_centres_on_mask_and_fingers_free(five_scenes: list[Path]) -> None
         mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
         depth = tifffile.imread(f"{prefix}perfect_depth.tiff")
         scene = json.loads((directory / "scene.json").read_text())
-        gripper, eye_z = Gripper.from_dict(scene["gripper"]), scene["camera"]["eye"][2]
+        gripper, eye_z = SceneGripper.from_dict(scene["gripper"]), scene["camera"]["eye"][2]
         polygons = _reader_grasps(directory)
         centres = polygons.mean(axis=1)
         ends = [(polygons[:, 0] + polygons[:, 3]) / 2, (polygons[:, 1] + polygons[:, 2]) / 2]
@@ -172,7 +172,7 @@ def test_camera_convention_image_up_is_world_y(tmp_path: Path) -> None:
     record = dict(kind="box", object_id=-1, half_extents=half, mass=0.1, position=[0.06, 0.04, 0.0101],
                   orientation=[0.0, 0.0, 0.0, 1.0], rgba=[1, 0, 0, 1])
     try:
-        directory = write_scene(client, tmp_path, "box", [record], camera, Gripper(), np.random.default_rng(0))
+        directory = write_scene(client, tmp_path, "box", [record], camera, SceneGripper(), np.random.default_rng(0))
     finally:
         pybullet.disconnect(client)
     assert directory is not None

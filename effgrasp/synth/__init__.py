@@ -51,7 +51,7 @@ projections), :mod:`~effgrasp.synth.grasp_files` (Jacquard's grasp text), :mod:`
 
 Labels (:func:`effgrasp.synth.labels.label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
 are checked analytically on the orthographic height map (:func:`effgrasp.synth.labels.orthographic_height_map`)
-for a parallel-jaw gripper (:class:`effgrasp.synth.gripper.Gripper`): the fingertips descend to ``finger_depth`` below the
+for a parallel-jaw gripper (:class:`effgrasp.synth.scene_gripper.SceneGripper`): the fingertips descend to ``finger_depth`` below the
 surface at the grasp centre (not below ``min_height``), both finger footprints must be free down there, the
 palm must clear the object, and the two contacts must be antipodal within the friction cone
 (:func:`effgrasp.synth.labels.analytic_check`).  Each accepted grasp is written once per accepted jaw width.

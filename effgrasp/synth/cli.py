@@ -14,9 +14,9 @@ from omegaconf import DictConfig, OmegaConf
 from effgrasp.config import CONF_DIR, run_entry_point
 from effgrasp.errors import ConfigError
 from effgrasp.synth.generate import ensure_scenes, scene_folders
-from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.objects import SHAPES, object_family
 from effgrasp.synth.randomize import Randomization
+from effgrasp.synth.scene_gripper import SceneGripper
 
 
 def synth(cfg: DictConfig) -> list[Path]:
@@ -24,7 +24,7 @@ def synth(cfg: DictConfig) -> list[Path]:
     ``out`` holds this very set; ``regenerate=true`` replaces another set there); a bad setting raises
     :class:`effgrasp.errors.ConfigError` (one line from the entry point).  Returns the scene folders."""
     try:
-        gripper = Gripper.from_dict(OmegaConf.to_container(cfg.gripper)) if cfg.get("gripper") else None
+        gripper = SceneGripper.from_dict(OmegaConf.to_container(cfg.gripper)) if cfg.get("gripper") else None
         ranges = Randomization.from_dict(OmegaConf.to_container(cfg.randomization, resolve=True)
                                          if cfg.get("randomization") else None)
         object_family(str(cfg.objects))

@@ -23,10 +23,10 @@ import pybullet
 import tifffile
 
 from effgrasp.synth.grasp_files import jacquard_lines
-from effgrasp.synth.gripper import Gripper
 from effgrasp.synth.labels import label_grasps, orthographic_height_map
 from effgrasp.synth.objects import native_extent, object_family, sample_object_records, settle
 from effgrasp.synth.randomize import Randomization, draw, table_textures
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.world import (
     TIMESTEP_S,
     Camera,
@@ -40,7 +40,7 @@ from effgrasp.synth.world import (
 log = logging.getLogger("effgrasp.synth")
 
 def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[str, Any]], camera: Camera,
-                gripper: Gripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
+                gripper: SceneGripper, rng: np.random.Generator, renderer: str = "tiny", n_centres: int = 64,
                 n_angles: int = 12, max_grasps: int = 300, validate: bool = False,
                 min_grasps: int = 1, table: Table | None = None, randomized: dict[str, Any] | None = None,
                 textures: Sequence[str] = ()) -> Path | None:
@@ -98,7 +98,7 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
         from effgrasp.synth.trials import grasp_trials
 
         scene_with_depth = {**scene, "depth": depth}
-        grasps = grasps[np.asarray(grasp_trials(scene_with_depth, grasps), dtype=bool)]
+        grasps = grasps[np.asarray([trial.success for trial in grasp_trials(scene_with_depth, grasps)], dtype=bool)]
     if len(grasps) < min_grasps:
         return None
     directory = Path(out) / scene_id
@@ -130,7 +130,7 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
                     objects_per_scene: int = 1, shape: str = "urdf", renderer: str = "tiny",
                     validate: bool = False, n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
                     max_attempts: int = 20, camera_height: float = 0.6, view_width: float = 0.4,
-                    gripper: Gripper | None = None, progress: bool = True, randomize: bool = False,
+                    gripper: SceneGripper | None = None, progress: bool = True, randomize: bool = False,
                     randomization: Randomization | None = None) -> list[Path]:
     """Generate ``scenes`` scenes under ``out`` (see the module doc); deterministic in ``seed``.
 
@@ -159,7 +159,7 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
     family = object_family(objects)
     fov = 2.0 * math.degrees(math.atan(view_width / 2.0 / camera_height))
     camera = Camera(width=res, height=res, fov_deg=fov, eye=(0.0, 0.0, camera_height))
-    gripper = gripper or Gripper()
+    gripper = gripper or SceneGripper()
     prefix = {"urdf": objects, "mixed": f"{objects}mixed"}.get(shape, shape)
     client, used = connect(renderer)
     directories = []
@@ -285,7 +285,7 @@ def generation_manifest(scenes: int, settings: dict[str, Any]) -> dict[str, Any]
         record["randomization"] = ranges.to_dict()
     else:
         record["randomization"] = None
-    record["gripper"] = (Gripper.from_dict(gripper) if isinstance(gripper, dict) else gripper or Gripper()).to_dict()
+    record["gripper"] = (SceneGripper.from_dict(gripper) if isinstance(gripper, dict) else gripper or SceneGripper()).to_dict()
     return json.loads(json.dumps({"scenes": int(scenes), **record, "generator": GENERATOR}))
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from effgrasp.geometry import wrap_angle
 from effgrasp.synth.arithmetic import atan2, cos_sin, matmul
-from effgrasp.synth.gripper import Gripper
+from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.world import Camera, Table
 
 # Randomised close-ups are labelled on a grid of at most this many cells per metre (1.25 mm cells, 8 across a
@@ -144,7 +144,7 @@ def _edge_slope(edges: np.ndarray, has: np.ndarray, v: np.ndarray, row: np.ndarr
 
 
 def analytic_check(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, openings: np.ndarray,
-                   jaws: np.ndarray, gripper: Gripper, px_per_m: float,
+                   jaws: np.ndarray, gripper: SceneGripper, px_per_m: float,
                    parts: bool = False) -> np.ndarray | dict[str, np.ndarray]:
     """Whether each parallel-jaw grasp succeeds by geometry alone, on an orthographic height map.
 
@@ -234,7 +234,7 @@ def analytic_check(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarr
     return np.logical_and.reduce(list(stacked.values()))
 
 
-def _centre_run(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, gripper: Gripper,
+def _centre_run(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray, gripper: SceneGripper,
                 px_per_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Extent of the object along each candidate's opening line at its grasp height.
 
@@ -256,7 +256,7 @@ def _centre_run(height_map: np.ndarray, centres: np.ndarray, angles: np.ndarray,
     return left, right
 
 
-def label_grasps(height_map: np.ndarray, camera: Camera, gripper: Gripper, rng: np.random.Generator,
+def label_grasps(height_map: np.ndarray, camera: Camera, gripper: SceneGripper, rng: np.random.Generator,
                  n_centres: int = 64, n_angles: int = 12, max_grasps: int = 300,
                  table: Table | None = None) -> np.ndarray:
     """Positive grasps of a scene, in image pixels.
@@ -386,7 +386,7 @@ def image_to_ortho(grasps: np.ndarray, depth: np.ndarray, camera: Camera, table:
     return out
 
 
-def check_image_grasps(depth: np.ndarray, grasps: np.ndarray, camera: Camera, gripper: Gripper,
+def check_image_grasps(depth: np.ndarray, grasps: np.ndarray, camera: Camera, gripper: SceneGripper,
                        table: Table | None = None) -> np.ndarray:
     """:func:`analytic_check` of image-pixel grasps ``(M, 5)`` (cx, cy, angle, length, jaw) of a scene with
     perfect depth ``depth (H, W)`` metres; returns ``(M,)`` bool."""

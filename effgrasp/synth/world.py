@@ -12,7 +12,7 @@ Pixel coordinates are those of the rest of the project: pixel (row i, column j) 
 
 A scene is a plain dict (what ``scene.json`` holds): ``camera`` (:class:`Camera` fields and its intrinsics),
 ``objects`` (a list of object records, see :func:`add_object`), ``physics`` and ``gripper``
-(:class:`effgrasp.synth.gripper.Gripper` fields).  The host-independent arithmetic the camera and the
+(:class:`effgrasp.synth.scene_gripper.SceneGripper` fields).  The host-independent arithmetic the camera and the
 generator use (`matmul`, `norm`, ...) is `effgrasp.synth.arithmetic`.
 """
 

@@ -1,4 +1,4 @@
-"""The parallel-jaw gripper of the synthetic scenes and the grasp trials: `Gripper`, its size, reach and
+"""The parallel-jaw gripper of the synthetic scenes and the grasp trials: `SceneGripper`, its size, reach and
 force, as a scene's ``gripper`` record holds it (``scene.json``; ``gripper=`` of ``effgrasp-synth``,
 conf/synth.yaml). The labels (`effgrasp.synth.labels`) choose openings and check grasps with it; the trials
 (`effgrasp.synth.trials`) build it in pybullet.
@@ -11,7 +11,7 @@ from typing import Any
 
 
 @dataclass(frozen=True)
-class Gripper:
+class SceneGripper:
     """A parallel-jaw gripper, metres and degrees.
 
     Attributes:
@@ -43,7 +43,7 @@ class Gripper:
         return record
 
     @classmethod
-    def from_dict(cls, record: dict[str, Any]) -> Gripper:
+    def from_dict(cls, record: dict[str, Any]) -> SceneGripper:
         values = dict(record)
         values["jaw_widths"] = tuple(values.get("jaw_widths", cls.jaw_widths))
         return cls(**values)
