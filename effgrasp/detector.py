@@ -22,7 +22,10 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 3. the network, once prepared with `effgrasp.precision.prepare_net`, run by `effgrasp.precision.run_net`
    (channels_last, this hardware's default precision; ``precision=`` overrides), fp32 maps out.
 4. `effgrasp.decoding.decode` with the checkpoint's decoder settings; grasps mapped back to input pixels.
-5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`).
+5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`) and each grasp's
+   gripper command (`effgrasp.gripper.plan_grasps` with the detector's ``gripper``: the fingers recentred on the
+   object, the pre-grasp opening wider than the object, both fingers' footprints free down to their depth);
+   the first grasp whose fingers reach their depth is put first, the others keep the decoder's order.
 
 Conventions (docs/design.md, "Camera frame (the detector's metric output)"):
 
@@ -47,6 +50,7 @@ file (`effgrasp.camera.load_camera_file`). Bad input raises `effgrasp.errors.Inp
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -61,6 +65,7 @@ from torch import nn
 from effgrasp.camera import (
     RESCALE_MODES,
     Intrinsics,
+    back_project,
     metric_grasp,
     parse_intrinsics,
     plane_depth,
@@ -72,6 +77,7 @@ from effgrasp.decoding import decode, decode_settings
 from effgrasp.errors import InputError
 from effgrasp.frames import as_depth, as_rgb
 from effgrasp.geometry import Grasp
+from effgrasp.gripper import Gripper, plan_grasps
 from effgrasp.precision import inference_precision, prepare_net, run_net
 from effgrasp.runtime import (
     FP32_LAYERS,
@@ -126,6 +132,8 @@ class GraspDetector:
         crop_size: side of the centre crop in input pixels (wins over ``rescale``); None: see the module doc.
         threshold: smallest q of a reported grasp; None: the checkpoint's.
         depth_window: radius (pixels) of the depth median at a grasp centre.
+        gripper: the gripper the commands are planned for (`effgrasp.gripper.Gripper`, or its fields as a
+            mapping: the ``gripper=`` config group); None: the default gripper.
         runtime: ``"torch"`` (eager PyTorch, ``device`` and ``precision`` as given), ``"onnxruntime"`` or
             ``"openvino"`` (the net exported to ONNX and run on the CPU with torch's thread count,
             `effgrasp.runtime`): ``precision`` None / ``"32-true"`` runs fp32 (ONNX Runtime fp32: 1.03-1.3×
@@ -152,7 +160,8 @@ class GraspDetector:
                  precision: str | None = None, rescale: str = "auto", crop_size: float | None = None,
                  threshold: float | None = None, depth_window: int = 3, runtime: str = "torch",
                  calibration: Any = None, calibration_depth_scale: float = 1.0, calibration_intrinsics: Any = None,
-                 quantized_to: str | Path | None = None, session: Any = None) -> None:
+                 quantized_to: str | Path | None = None, session: Any = None,
+                 gripper: Gripper | Mapping[str, Any] | None = None) -> None:
         if rescale not in RESCALE_MODES:
             raise InputError(f"rescale={rescale!r}: expected one of {', '.join(RESCALE_MODES)}")
         # one canonical name (`effgrasp.precision.inference_precision`), checked against the runtime and device:
@@ -172,6 +181,7 @@ class GraspDetector:
         self.rescale = rescale
         self.crop_size = crop_size
         self.depth_window = int(depth_window)
+        self.gripper = Gripper.from_dict(gripper)
         module_cfg = self.info.get("module", {}) or {}
         self.max_width_px = float(module_cfg.get("max_width_px", 150.0))
         self.decode_settings = decode_settings(module_cfg)
@@ -372,6 +382,7 @@ class GraspDetector:
             if camera is not None:
                 grasps = [metric_grasp(g, metres, camera, self.depth_window) for g in grasps]
                 log_grasps_without_depth(grasps, names[i], self.depth_window)
+                grasps = commanded_grasps(grasps, metres, camera, self.gripper)
             frame_maps = {key: value[i:i + 1].cpu() for key, value in maps.items()}
             detections.append(Detection(grasps, frame_maps, matrix, side))
         done = time.perf_counter()
@@ -396,6 +407,22 @@ class GraspDetector:
                 adds the metric fields and enables ``rescale="auto"``.
         """
         return self.infer_batch([rgb], [depth], k, intrinsics, depth_scale)[0].grasps
+
+
+def commanded_grasps(grasps: Sequence[Grasp], depth: np.ndarray, camera: Intrinsics, gripper: Gripper) -> list[Grasp]:
+    """``grasps`` (input pixels, best first) with their gripper commands planned on ``depth`` (``(H, W)``
+    metres) by `effgrasp.gripper.plan_grasps` and reordered by it: the first grasp whose fingers reach their
+    depth first. A grasp without a command (no depth at its centre) keeps ``command`` None."""
+    if not grasps:
+        return list(grasps)
+    rows = np.array([[g.cx, g.cy, g.angle, g.length_px, g.jaw_px, g.score] for g in grasps])
+    order, commands = plan_grasps(rows, depth, camera.fx, camera.fy, gripper)
+    out = []
+    for i in order:
+        command = commands[i]
+        tip = None if command is None else back_project(command.cx, command.cy, command.tip_depth_m, camera)
+        out.append(dataclasses.replace(grasps[i], command=command, tip_position_m=tip))
+    return out
 
 
 def log_grasps_without_depth(grasps: Sequence[Grasp], what: str, radius: int) -> None:

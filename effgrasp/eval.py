@@ -140,6 +140,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     if split not in EVAL_PARTS:
         raise ValueError(f"split={split!r}: expected one of {', '.join(EVAL_PARTS)}")
     gallery = gallery_size(cfg.get("gallery", 0))
+    gripper = Gripper.from_dict(cfg.get("gripper"))  # a gripper that cannot work: one line, before any work
     output_dir = Path(cfg.paths.output_dir)
     net, info = load_checkpoint(cfg.ckpt_path)
 
@@ -161,7 +162,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         if not predictions:
             raise DatasetError("sgt=true: the dataset's items carry no path and matrix (see effgrasp.data.datamodule."
                                "collate_grasps), so their top-1 grasps cannot be mapped to the scenes' pixels")
-        trials = simulated_trials(predictions, Gripper.from_dict(cfg.get("gripper")), trial_depth(data_cfg))
+        trials = simulated_trials(predictions, gripper, trial_depth(data_cfg))
         predictions.update(trials.pop("columns"))
         figures.update(trials)
 

@@ -262,8 +262,13 @@ class Grasp:
         position_m: ``(x, y, z)`` of the centre in the camera frame (OpenCV: x right, y down, z forward), m.
         yaw: rotation about the camera's +z of the opening direction from the camera x-axis, radians in
             [-π/2, π/2); ``yaw = -angle`` (mod π).
-        opening_m, jaw_m: ``length_px`` / ``jaw_px`` back-projected at the centre's depth, metres.
+        opening_m, jaw_m: ``length_px`` / ``jaw_px`` back-projected at the centre's depth, metres (the
+            rectangle's; the gripper opens wider before it closes: ``command``).
         approach: unit vector (camera frame) along which the gripper moves in: ``(0, 0, 1)``.
+        command: what the gripper is told (`effgrasp.gripper.GripperCommand`: the fingers' midpoint, the
+            pre-grasp opening, the fingertips' depth), planned from the depth map when intrinsics were given.
+        tip_position_m: the fingertips' midpoint target in the camera frame, metres: the command's midpoint
+            back-projected at its fingertip depth.
     """
 
     cx: float
@@ -277,13 +282,18 @@ class Grasp:
     opening_m: float | None = None
     jaw_m: float | None = None
     approach: tuple[float, float, float] | None = None
+    command: Any = None
+    tip_position_m: tuple[float, float, float] | None = None
 
     def to_record(self) -> dict[str, Any]:
         """The JSON record `effgrasp-predict` writes: ``cx, cy, angle_deg, length_px, jaw_px, score`` and,
-        when known, ``position_m, yaw_deg, opening_m, jaw_m, approach``."""
+        when known, ``position_m, yaw_deg, opening_m, jaw_m, approach`` and ``command`` (its record, with
+        ``tip_position_m``)."""
         record: dict[str, Any] = {"cx": self.cx, "cy": self.cy, "angle_deg": math.degrees(self.angle),
                                   "length_px": self.length_px, "jaw_px": self.jaw_px, "score": self.score}
         if self.position_m is not None:
             record.update(position_m=list(self.position_m), yaw_deg=math.degrees(self.yaw),
                           opening_m=self.opening_m, jaw_m=self.jaw_m, approach=list(self.approach))
+        if self.command is not None:
+            record["command"] = {**self.command.to_record(), "tip_position_m": list(self.tip_position_m)}
         return record

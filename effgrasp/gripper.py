@@ -57,8 +57,10 @@ class Gripper:
     fingertips go), ``min_height`` (how far above the support beside the object they stop).
     Command: ``opening_scale`` and ``opening_margin`` (the predicted opening × scale + margin, the least
     pre-grasp opening), ``clearance`` (space left each side of the object run), ``tolerance`` (how much nearer
-    than the fingertips a surface may be and still count as free, for depth noise), ``plan`` (read the depth
-    map: recentre, clearance, the executable candidate first; False: the rectangle's centre and scaled opening).
+    than the fingertips a surface may be and still count as free, for depth noise), ``recentre`` (centre the
+    fingers on the object run and open them to at least run + 2 clearance; False: the rectangle's centre and the
+    scaled opening, still widened for clearance), ``plan`` (read the depth map: recentre, clearance, the
+    executable candidate first; False: the rectangle's centre and scaled opening, the decoder's order).
 
     The defaults are the simulated gripper of ``effgrasp-synth`` (the scenes' ``scene.json`` ``gripper``) with
     the command settings the trial study chose. A description that cannot work raises `ConfigError`.
@@ -74,6 +76,7 @@ class Gripper:
     opening_margin: float = 0.005
     clearance: float = 0.005
     tolerance: float = 0.002
+    recentre: bool = True
     plan: bool = True
 
     def __post_init__(self) -> None:
@@ -228,7 +231,7 @@ def plan_command(grasp: Sequence[float], depth: np.ndarray, fx: float, fy: float
     seen = nearest[np.isfinite(nearest)]
     far = float(seen.max()) if seen.size else z
     tip = min(z + gripper.finger_depth, far - gripper.min_height)
-    run = _object_run(offsets, nearest < tip - gripper.tolerance)
+    run = _object_run(offsets, nearest < tip - gripper.tolerance) if gripper.recentre else None
     shift, opening = 0.0, least
     if run is not None:
         shift = (run[0] + run[1]) / 2.0

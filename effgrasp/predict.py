@@ -64,6 +64,7 @@ from effgrasp.predict_files import (
     calibration_frames,
     check_out_files,
     frame_settings,
+    gripper_of,
     read_frame,
     result_settings,
     write_outputs,
@@ -126,7 +127,7 @@ def build_detector(cfg: DictConfig, frames: FrameSettings, precision: str | None
         cfg.ckpt_path, device=str(cfg.get("device", "cpu")), precision=precision,
         rescale="off" if rescale is False else str(rescale), crop_size=cfg.get("crop_size"),
         threshold=cfg.get("threshold"), depth_window=int(cfg.get("depth_window", 3)),
-        runtime=str(cfg.get("runtime", "torch")), **extra)
+        runtime=str(cfg.get("runtime", "torch")), gripper=gripper_of(cfg), **extra)
 
 
 # ----------------------------------------------------------------------------------------------- entry

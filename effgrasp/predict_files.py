@@ -31,6 +31,7 @@ from effgrasp.checks import image_header_shape
 from effgrasp.detector import Detection
 from effgrasp.errors import InputError
 from effgrasp.frames import as_depth, as_rgb, check_depth_scale
+from effgrasp.gripper import Gripper
 from effgrasp.pairing import pair_inputs
 from effgrasp.runtime import default_calibration, file_sha256
 from effgrasp.viz import draw_grasps, save_maps
@@ -198,13 +199,20 @@ def model_sha256(path: str | Path) -> str:
     return digest
 
 
+def gripper_of(cfg: DictConfig) -> Gripper:
+    """The config's ``gripper`` group as a `Gripper` (the default gripper without one)."""
+    node = cfg.get("gripper")
+    return Gripper.from_dict(None if node is None else OmegaConf.to_container(node, resolve=True))
+
+
 def result_settings(cfg: DictConfig, frames: FrameSettings, precision: str | None) -> dict[str, Any]:
     """Everything that changes the grasps of an image, as plain JSON data (what a per-image JSON records and a
     folder rerun compares): the model's bytes (`model_sha256`: not its path, so a moved checkpoint still
     resumes), ``k``, ``threshold``, ``crop_size``, ``rescale``, ``depth_window``, ``runtime``, ``precision``
-    (the canonical name), ``device``, the depth scale and intrinsics in force (`frame_settings`) and, for int8
-    on a checkpoint, the calibration (the ``calib`` folder or glob as given, or the built-in set's
-    description; a quantised model file's hash covers its calibration)."""
+    (the canonical name), ``device``, the depth scale and intrinsics in force (`frame_settings`), the gripper
+    (`effgrasp.gripper.Gripper`'s fields: the commands and their order depend on it) and, for int8 on a
+    checkpoint, the calibration (the ``calib`` folder or glob as given, or the built-in set's description; a
+    quantised model file's hash covers its calibration)."""
     rescale = cfg.get("rescale", "auto")
     calibration = None
     if precision == "int8" and Path(str(cfg.ckpt_path)).suffix.lower() not in (".onnx", ".xml"):
@@ -215,6 +223,7 @@ def result_settings(cfg: DictConfig, frames: FrameSettings, precision: str | Non
                 "runtime": str(cfg.get("runtime", "torch")), "precision": precision,
                 "device": str(cfg.get("device", "cpu")), "depth_scale": frames.depth_scale,
                 "intrinsics": None if frames.intrinsics is None else asdict(frames.intrinsics),
+                "gripper": gripper_of(cfg).to_dict(),
                 "calibration": calibration}
     return json.loads(json.dumps(settings))  # as a JSON file gives it back (tuples as lists)
 

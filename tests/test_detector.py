@@ -220,6 +220,49 @@ def test_predict_metric_fields_follow_the_pinhole_model(setup, tmp_path, capsys)
         assert -90 <= record["yaw_deg"] < 90 and record["approach"] == [0.0, 0.0, 1.0]
 
 
+def test_detect_plans_each_grasps_command_and_puts_the_reachable_one_first(setup, tmp_path):
+    """With depth and intrinsics every grasp carries its gripper command (`effgrasp.gripper.plan_grasps` on the
+    input-pixel grasps and the raw depth, the same order), its fingertip target back-projected with the camera;
+    ``plan: false`` keeps the decoder's order (score descending) and the scaled opening at the centre; the
+    predict JSON holds the command; a gripper that cannot work is a one-line error before any frame."""
+    from effgrasp.camera import back_project
+    from effgrasp.errors import ConfigError
+    from effgrasp.gripper import Gripper, plan_grasps
+
+    rgb, depth, _, scene = scene_arrays(setup["scenes"][3])
+    camera = parse_intrinsics(scene["camera"])
+    planned = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10).detect(rgb, depth, k=5, intrinsics=camera)
+    plain = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, gripper={"plan": False}).detect(
+        rgb, depth, k=5, intrinsics=camera)
+    assert [g.score for g in plain] == sorted((g.score for g in plain), reverse=True)
+    assert (sorted(map(without_command, plain), key=lambda g: g.cx)
+            == sorted(map(without_command, planned), key=lambda g: g.cx))  # the same grasps, another order
+    rows = np.array([[g.cx, g.cy, g.angle, g.length_px, g.jaw_px, g.score] for g in plain])
+    order, commands = plan_grasps(rows, depth, camera.fx, camera.fy, Gripper())
+    assert [(g.cx, g.cy) for g in planned] == [(plain[i].cx, plain[i].cy) for i in order]
+    for grasp, i in zip(planned, order, strict=True):
+        assert grasp.command == commands[i]
+        assert grasp.tip_position_m == pytest.approx(back_project(commands[i].cx, commands[i].cy,
+                                                                  commands[i].tip_depth_m, camera))
+        assert grasp.command.opening_m > grasp.opening_m  # the pre-grasp opening is wider than the rectangle
+    for grasp in plain:
+        assert grasp.command.opening_m == pytest.approx(min(grasp.opening_m * 1.5 + 0.005, 0.085), rel=1e-6)
+        assert grasp.command.shift_m == 0.0
+    record = planned[0].to_record()
+    assert record["command"]["opening_m"] == planned[0].command.opening_m
+    assert record["command"]["tip_position_m"] == list(planned[0].tip_position_m)
+    with pytest.raises(ConfigError, match="gripper.max_opening=0.0") as caught:
+        GraspDetector.from_checkpoint(setup["ckpt"], gripper={"max_opening": 0.0})
+    assert "\n" not in str(caught.value)
+
+
+def without_command(grasp: Grasp) -> Grasp:
+    """The grasp without its command: what the decoder gave."""
+    import dataclasses
+
+    return dataclasses.replace(grasp, command=None, tip_position_m=None)
+
+
 # ----------------------------------------------------------------------------------------------- errors
 
 

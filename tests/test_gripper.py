@@ -178,3 +178,25 @@ def test_a_box_of_any_size_and_turn_is_gripped_centred_with_both_fingers_free(ya
     under = (np.abs(offsets) >= command.opening_m / 2) & (np.abs(offsets) <= command.opening_m / 2
                                                            + gripper.finger_thickness)
     assert (nearest[under] >= command.tip_depth_m - gripper.tolerance).all()
+
+
+def test_the_config_group_mirrors_the_constructor_and_the_simulated_gripper():
+    """conf/gripper/default.yaml is `Gripper()` field for field, every file of the group builds a Gripper, and
+    the default's geometry is the one the synthetic scenes are labelled and simulated with."""
+    from pathlib import Path
+
+    from compose import compose_config
+
+    from effgrasp.synth.scene_gripper import SceneGripper
+
+    default = compose_config("eval", ["ckpt_path=x"]).gripper
+    assert Gripper.from_dict(dict(default)) == Gripper()
+    assert set(default) == set(Gripper().to_dict())
+    names = sorted(p.stem for p in (Path(__file__).parents[1] / "conf" / "gripper").glob("*.yaml"))
+    assert names == ["default", "franka_hand", "robotiq_2f85"]
+    for name in names:
+        gripper = Gripper.from_dict(dict(compose_config("predict", [f"gripper={name}", "ckpt_path=x"]).gripper))
+        assert gripper.max_opening <= 0.085 and gripper.plan
+    scene = SceneGripper()
+    for key in ("max_opening", "finger_thickness", "finger_length", "finger_depth", "min_height"):
+        assert getattr(Gripper(), key) == getattr(scene, key), key

@@ -16,4 +16,5 @@ opening_scale: 1.5
 opening_margin: 0.005
 clearance: 0.005
 tolerance: 0.002          # a surface this much nearer than the fingertips still counts as free (depth noise)
+recentre: true            # centre the fingers on the object run (false: on the rectangle's centre)
 plan: true
