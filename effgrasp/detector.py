@@ -25,7 +25,7 @@ Pipeline of one frame (what `effgrasp-predict` runs too):
 5. with ``intrinsics`` and ``depth``: the metric fields (`effgrasp.camera.metric_grasp`) and each grasp's
    gripper command (`effgrasp.gripper.plan_grasps` with the detector's ``gripper``: the fingers recentred on the
    object, the pre-grasp opening wider than the object, both fingers' footprints free down to their depth);
-   the first grasp whose fingers reach their depth is put first, the others keep the decoder's order.
+   with the gripper's ``reorder`` (an option) the first grasp whose fingers reach their depth is put first.
 
 Conventions (docs/design.md, "Camera frame (the detector's metric output)"):
 
@@ -411,8 +411,9 @@ class GraspDetector:
 
 def commanded_grasps(grasps: Sequence[Grasp], depth: np.ndarray, camera: Intrinsics, gripper: Gripper) -> list[Grasp]:
     """``grasps`` (input pixels, best first) with their gripper commands planned on ``depth`` (``(H, W)``
-    metres) by `effgrasp.gripper.plan_grasps` and reordered by it: the first grasp whose fingers reach their
-    depth first. A grasp without a command (no depth at its centre) keeps ``command`` None."""
+    metres) by `effgrasp.gripper.plan_grasps`, in its order (the decoder's, or with ``gripper.reorder`` the
+    first grasp whose fingers reach their depth first). A grasp without a command (no depth at its centre)
+    keeps ``command`` None."""
     if not grasps:
         return list(grasps)
     rows = np.array([[g.cx, g.cy, g.angle, g.length_px, g.jaw_px, g.score] for g in grasps])

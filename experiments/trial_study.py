@@ -11,8 +11,9 @@ world per trial, so two variants differ by their command alone):
   its centre): what the trials and the detector did before commands existed, the baseline of every comparison;
 - ``opening ...``: the top-1 at its centre, the opening scaled and widened (``plan=False``, the gripper's 2 cm
   fingers): the margin alone;
-- ``clearance`` / ``recentred`` / ``planned``: the command planned from the depth map (`effgrasp.gripper`) for
-  the top-1 only or the first reachable of the top-5;
+- ``clearance`` / ``planned``: the command planned from the depth map (`effgrasp.gripper`): the opening widened
+  until the fingers are free, without / with the recentring on the object run, for the top-1 (the default) or,
+  with ``reorder``, the first reachable of the top-5;
 - ``labels``: ``--labels`` random labelled grasps of each scene executed as they are (their own opening and
   finger width): what the scenes and the simulated gripper allow.
 
@@ -64,13 +65,13 @@ VARIANTS: dict[str, tuple[Gripper | None, int]] = {
     "opening x2": (Gripper(plan=False, opening_scale=2.0, opening_margin=0.0), 1),
     "opening + 20 mm": (Gripper(plan=False, opening_scale=1.0, opening_margin=0.02), 1),
     "opening at max": (Gripper(plan=False, opening_scale=100.0), 1),
-    "clearance, top-1": (Gripper(recentre=False), 1),
-    "clearance, top-5": (Gripper(recentre=False), 5),
-    "recentred, top-1": (Gripper(), 1),
-    "planned (default), top-5": (Gripper(), 5),
-    "planned, fingers 1 cm deeper": (Gripper(finger_depth=0.03), 5),
+    "clearance": (Gripper(recentre=False), 1),
+    "clearance + reorder top-5": (Gripper(recentre=False, reorder=True), 5),
+    "planned (default)": (Gripper(), 1),
+    "planned + reorder top-5": (Gripper(reorder=True), 5),
+    "planned, fingers 1 cm deeper": (Gripper(finger_depth=0.03), 1),
 }
-BASELINE, DEFAULT = "literal", "planned (default), top-5"
+BASELINE, DEFAULT = "literal", "planned (default)"
 RATIO_BINS = (0.0, 0.8, 1.0, 1.25, math.inf)
 ANGLE_BINS = (0.0, 5.0, 10.0, 20.0, 90.0)
 CENTRE_BINS_MM = (0.0, 2.0, 4.0, 8.0, math.inf)

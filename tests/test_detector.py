@@ -222,23 +222,27 @@ def test_predict_metric_fields_follow_the_pinhole_model(setup, tmp_path, capsys)
 
 def test_detect_plans_each_grasps_command_and_puts_the_reachable_one_first(setup, tmp_path):
     """With depth and intrinsics every grasp carries its gripper command (`effgrasp.gripper.plan_grasps` on the
-    input-pixel grasps and the raw depth, the same order), its fingertip target back-projected with the camera;
-    ``plan: false`` keeps the decoder's order (score descending) and the scaled opening at the centre; the
-    predict JSON holds the command; a gripper that cannot work is a one-line error before any frame."""
+    input-pixel grasps and the raw depth; with ``reorder`` its order), its fingertip target back-projected with
+    the camera; the default and ``plan: false`` keep the decoder's order (score descending), the latter with the
+    scaled opening at the centre; the predict JSON holds the command; a gripper that cannot work is a one-line
+    error before any frame."""
     from effgrasp.camera import back_project
     from effgrasp.errors import ConfigError
     from effgrasp.gripper import Gripper, plan_grasps
 
     rgb, depth, _, scene = scene_arrays(setup["scenes"][3])
     camera = parse_intrinsics(scene["camera"])
-    planned = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10).detect(rgb, depth, k=5, intrinsics=camera)
+    planned = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, gripper={"reorder": True}).detect(
+        rgb, depth, k=5, intrinsics=camera)
+    default = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10).detect(rgb, depth, k=5, intrinsics=camera)
+    assert [g.score for g in default] == sorted((g.score for g in default), reverse=True)
     plain = GraspDetector.from_checkpoint(setup["ckpt"], threshold=-10, gripper={"plan": False}).detect(
         rgb, depth, k=5, intrinsics=camera)
     assert [g.score for g in plain] == sorted((g.score for g in plain), reverse=True)
     assert (sorted(map(without_command, plain), key=lambda g: g.cx)
             == sorted(map(without_command, planned), key=lambda g: g.cx))  # the same grasps, another order
     rows = np.array([[g.cx, g.cy, g.angle, g.length_px, g.jaw_px, g.score] for g in plain])
-    order, commands = plan_grasps(rows, depth, camera.fx, camera.fy, Gripper())
+    order, commands = plan_grasps(rows, depth, camera.fx, camera.fy, Gripper(reorder=True))
     assert [(g.cx, g.cy) for g in planned] == [(plain[i].cx, plain[i].cy) for i in order]
     for grasp, i in zip(planned, order, strict=True):
         assert grasp.command == commands[i]

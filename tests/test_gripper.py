@@ -21,14 +21,15 @@ H, W = 240, 320
 CX, CY = 160.0, 120.0
 
 
-def scene(*boxes: tuple[float, float, float, float, float, float]) -> np.ndarray:
+def scene(*boxes: tuple[float, float, float, float, float, float], fy: float = FY) -> np.ndarray:
     """A depth map of the table at TABLE with boxes ``(x_m, y_m, length_m, width_m, height_m, yaw)``: centre
-    in metres from the image centre (x right, y up), sides along yaw and across it, height above the table."""
+    in metres from the image centre (x right, y up), sides along yaw and across it, height above the table;
+    focal lengths FX and ``fy``."""
     cols, rows = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     depth = np.full((H, W), TABLE)
     for x, y, length, width, height, yaw in boxes:
         z = TABLE - height
-        px, py = (cols - CX) * z / FX - x, -(rows - CY) * z / FY - y  # metres on the box's top, y up
+        px, py = (cols - CX) * z / FX - x, -(rows - CY) * z / fy - y  # metres on the box's top, y up
         c, s = math.cos(yaw), math.sin(yaw)
         along, across = px * c + py * s, -px * s + py * c
         inside = (np.abs(along) <= length / 2) & (np.abs(across) <= width / 2)
@@ -124,7 +125,7 @@ def test_a_neighbour_under_a_finger_widens_the_opening_until_the_finger_clears_i
     assert abs(command.shift_m) <= step
 
 
-def test_no_opening_clears_a_wide_neighbour_and_the_next_candidate_is_chosen():
+def test_no_opening_clears_a_wide_neighbour_and_reorder_chooses_the_next_candidate():
     gripper = Gripper()
     depth = scene((0.0, 0.0, 0.03, 0.03, 0.03, 0.0), (-0.045, 0.0, 0.04, 0.03, 0.04, 0.0),
                   (0.0, 0.06, 0.02, 0.02, 0.02, 0.0))
@@ -135,8 +136,9 @@ def test_no_opening_clears_a_wide_neighbour_and_the_next_candidate_is_chosen():
     padding = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     command = plan_command(blocked, depth, FX, FY, gripper)
     assert not command.reached and command.tip_depth_m < z_top + gripper.finger_depth
-    order, commands = plan_grasps(np.array([blocked, free, padding]), depth, FX, FY, gripper)
+    order, commands = plan_grasps(np.array([blocked, free, padding]), depth, FX, FY, Gripper(reorder=True))
     assert order == [1, 0, 2]
+    assert plan_grasps(np.array([blocked, free, padding]), depth, FX, FY, gripper)[0] == [0, 1, 2]  # the default
     assert commands[2] is None and commands[1].reached and commands[1].rank == 1
     # plan=False keeps the decoder's order and the scaled opening at the centre
     order, commands = plan_grasps(np.array([blocked, free]), depth, FX, FY, Gripper(plan=False))
@@ -160,21 +162,21 @@ def test_a_box_of_any_size_and_turn_is_gripped_centred_with_both_fingers_free(ya
     (the profile under them reads the table) at the fingertips' depth."""
     gripper = Gripper()
     fy = FX * fy_ratio
-    depth = scene((0.0, 0.0, width, 0.08, height, yaw))  # the line along yaw crosses the box's `width`
-    depth = np.where(np.isfinite(depth), depth, TABLE)
+    depth = scene((0.0, 0.0, width, 0.08, height, yaw), fy=fy)  # the line along yaw crosses the box's `width`
     z_top = TABLE - height
     c, s = math.cos(yaw), math.sin(yaw)
+    angle = math.atan2(s * fy, c * FX)  # the world direction yaw seen in the image (pixels not square)
     u, v = CX + dx * c * FX / z_top, CY - dx * s * fy / z_top
-    command = plan_command((u, v, yaw, 0.01 * FX / z_top), depth, FX, fy, gripper)
-    px_m = z_top * math.hypot(c / FX, s / fy)
+    command = plan_command((u, v, angle, 0.01 * FX / z_top), depth, FX, fy, gripper)
+    px_m = z_top * math.hypot(math.cos(angle) / FX, math.sin(angle) / fy)
     assert abs(command.shift_m + dx) <= 1.5 * px_m
     if width + 2 * gripper.clearance > gripper.max_opening:
         return
     assert command.reached
     assert command.opening_m >= width + 2 * gripper.clearance - 2 * px_m
     assert command.tip_depth_m == pytest.approx(min(z_top + gripper.finger_depth, TABLE - gripper.min_height))
-    offsets, nearest = closing_profile(depth, command.cx, command.cy, yaw, gripper.max_opening, gripper.finger_width,
-                                       z_top, FX, fy)
+    offsets, nearest = closing_profile(depth, command.cx, command.cy, angle, gripper.max_opening,
+                                       gripper.finger_width, z_top, FX, fy)
     under = (np.abs(offsets) >= command.opening_m / 2) & (np.abs(offsets) <= command.opening_m / 2
                                                            + gripper.finger_thickness)
     assert (nearest[under] >= command.tip_depth_m - gripper.tolerance).all()
@@ -200,3 +202,23 @@ def test_the_config_group_mirrors_the_constructor_and_the_simulated_gripper():
     scene = SceneGripper()
     for key in ("max_opening", "finger_thickness", "finger_length", "finger_depth", "min_height"):
         assert getattr(Gripper(), key) == getattr(scene, key), key
+
+
+def test_window_depths_is_the_cameras_window_depth_at_many_pixels():
+    """The batched median equals `effgrasp.camera.window_depth` pixel by pixel: holes (0, NaN), windows
+    clipped by the border, wholly outside the image, and non-finite centres."""
+    from effgrasp.camera import window_depth
+    from effgrasp.gripper import window_depths
+
+    rng = np.random.default_rng(4)
+    depth = rng.uniform(0.4, 0.9, (40, 50))
+    depth[rng.random(depth.shape) < 0.3] = 0.0
+    depth[rng.random(depth.shape) < 0.1] = np.nan
+    depth[10:20, 10:20] = 0.0  # a window of holes only
+    us = np.concatenate([rng.uniform(-6, 56, 300), [15.0, -20.0, np.nan, np.inf]])
+    vs = np.concatenate([rng.uniform(-6, 46, 300), [15.0, 10.0, 5.0, 5.0]])
+    batched = window_depths(depth, us, vs)
+    for u, v, got in zip(us, vs, batched, strict=True):
+        expected = window_depth(depth, u, v, 3)
+        assert (np.isnan(got) if expected is None else got == pytest.approx(expected, rel=1e-12)), (u, v)
+    assert np.isnan(batched[-4:]).all()

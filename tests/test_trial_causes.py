@@ -100,12 +100,13 @@ def test_the_planned_command_lifts_what_the_literal_rectangle_cannot(scenes: dic
     assert planned.opening_m == pytest.approx(0.05, abs=0.0015)  # max(3 x 1.5 + 0.5, 3 + 2 x 0.5) cm
 
 
-def test_planned_trial_executes_the_first_reachable_candidate(scenes: dict[str, tuple[Path, Camera]]) -> None:
+def test_planned_trial_with_reorder_executes_the_first_reachable_candidate(scenes: dict[str, tuple[Path, Camera]]) -> None:
     box, camera = scenes["box"]
     s = _scale(camera, 0.04)
     along = (camera.cx, camera.cy, 0.0, 0.08 * s, 0.02 * s, 0.9)  # along the 10 cm side: no opening clears it
     across = (camera.cx + 0.01 * s, camera.cy, math.pi / 2, 0.03 * s, 0.02 * s, 0.6)
     padding = (0.0,) * 6
-    outcome = planned_trial(box, np.array([along, across, padding]), Gripper())
+    outcome = planned_trial(box, np.array([along, across, padding]), Gripper(reorder=True))
     assert outcome.success and outcome.rank == 1
+    assert planned_trial(box, np.array([along, across, padding]), Gripper()).rank == 0  # the default: the top-1
     assert planned_trial(box, np.array([padding, padding]), Gripper()).cause == "no_grasp"

@@ -11,10 +11,13 @@ min_height: 0.004         # how far above the support beside the object the fing
 # The command (docs/results/grasp-execution.md chose these): the pre-grasp opening is at least the predicted
 # opening x opening_scale + opening_margin and the object's run along the closing line + 2 clearance (read in
 # the depth map), widened until both fingers' footprints are free down to their depth; plan: false skips the
-# depth map (the rectangle's centre, the scaled opening, the decoder's order).
+# depth map (the rectangle's centre, the scaled opening).
 opening_scale: 1.5
 opening_margin: 0.005
 clearance: 0.005
 tolerance: 0.002          # a surface this much nearer than the fingertips still counts as free (depth noise)
 recentre: true            # centre the fingers on the object run (false: on the rectangle's centre)
+# put the first of the top-k whose fingers reach their depth first: more simulated lifts, but it lowered the
+# rectangle top-1 of real images (docs/results/grasp-execution.md), so it is an option
+reorder: false
 plan: true
