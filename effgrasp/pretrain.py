@@ -45,6 +45,7 @@ from typing import Any
 
 import torch
 
+from effgrasp import run_record
 from effgrasp.pretrain_card import model_card, percent, write_card_block
 from effgrasp.synth.randomize import Randomization
 
@@ -165,44 +166,9 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
 RUN_RECORD = "pretrain_run.json"  # in each run folder: the effgrasp-train overrides that made the run
 
 
-def _setting_map(overrides: list[str]) -> dict[str, str]:
-    """``{key: value}`` of ``KEY=VALUE`` overrides (a bare ``~key`` maps to ``"(removed)"``)."""
-    settings = {}
-    for item in overrides:
-        key, _, value = item.partition("=")
-        settings[key.lstrip("+")] = value if "=" in item else "(removed)"
-    return settings
-
-
-def run_record_differences(recorded: list[str], overrides: list[str]) -> list[str]:
-    """``"key: recorded -> now"`` for each override in which a run folder's record and ``overrides`` differ."""
-    old, new = _setting_map(recorded), _setting_map(overrides)
-    return [f"{key}: {old.get(key, '(unset)')} -> {new.get(key, '(unset)')}" for key in sorted(set(old) | set(new))
-            if old.get(key) != new.get(key)]
-
-
 def check_run_record(run_dir: Path, overrides: list[str]) -> None:
-    """Refuse a run folder made with other overrides (:class:`effgrasp.errors.RunDirError`, one line naming
-    what differs).  The record is ``run_dir/RUN_RECORD``; a finished run of before the record existed is
-    judged by its ``metrics.json``'s ``overrides``, and one without either is refused too (its settings are
-    unknown).  An empty or absent folder passes."""
-    from effgrasp.checks import finished_metrics
-    from effgrasp.errors import RunDirError
-
-    record, metrics = run_dir / RUN_RECORD, finished_metrics(run_dir)
-    if record.is_file():
-        recorded = json.loads(record.read_text())["overrides"]
-    elif metrics is not None and "overrides" in metrics:
-        recorded = [item for item in metrics["overrides"] if not item.startswith("ckpt_path=")]
-    elif metrics is not None or (run_dir / "checkpoints" / "last.ckpt").is_file():
-        raise RunDirError(f"run folder {run_dir} holds a run whose settings are not recorded; remove it or pass "
-                          "another --runs-dir")
-    else:
-        return
-    differences = run_record_differences(recorded, overrides)
-    if differences:
-        raise RunDirError(f"run folder {run_dir} was made with other settings ({'; '.join(differences)}); remove "
-                          "it or pass another --runs-dir")
+    """`effgrasp.run_record.check_run_record` with this tool's record name (`RUN_RECORD`)."""
+    run_record.check_run_record(run_dir, overrides, record=RUN_RECORD)
 
 
 def train_or_reuse(run_dir: Path, overrides: list[str]) -> None:
@@ -213,7 +179,7 @@ def train_or_reuse(run_dir: Path, overrides: list[str]) -> None:
     from hydra import compose, initialize_config_dir
 
     from effgrasp.checks import finished_metrics
-    from effgrasp.config import CONF_DIR, write_json
+    from effgrasp.config import CONF_DIR
     from effgrasp.train import train
 
     check_run_record(run_dir, overrides)
@@ -221,7 +187,7 @@ def train_or_reuse(run_dir: Path, overrides: list[str]) -> None:
         log.info("%s finished earlier with the same settings: reusing it", run_dir)
         return
     resume = (run_dir / "checkpoints" / "last.ckpt").is_file()
-    write_json(run_dir / RUN_RECORD, {"overrides": list(overrides)})
+    run_record.write_run_record(run_dir, overrides, record=RUN_RECORD)
     if resume:  # interrupted: resume (ckpt_path=last semantics)
         log.info("resuming %s from its last checkpoint", run_dir)
         overrides = [*overrides, "ckpt_path=last"]
