@@ -222,3 +222,30 @@ def test_window_depths_is_the_cameras_window_depth_at_many_pixels():
         expected = window_depth(depth, u, v, 3)
         assert (np.isnan(got) if expected is None else got == pytest.approx(expected, rel=1e-12)), (u, v)
     assert np.isnan(batched[-4:]).all()
+
+
+def test_the_batched_planner_gives_the_plain_references_commands():
+    """`plan_grasps` (every candidate, every opening at once) against ``benchmarks/reference_gripper.py`` (one
+    grasp, one opening, one pixel at a time) on cluttered depth maps with holes: the same fingers' midpoint,
+    opening, fingertip depth and verdict for every candidate."""
+    from benchmarks.reference_gripper import reference_command
+
+    rng = np.random.default_rng(11)
+    gripper = Gripper()
+    for trial in range(4):
+        boxes = [(rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), rng.uniform(0.01, 0.07), rng.uniform(0.01, 0.05),
+                  rng.uniform(0.005, 0.09), rng.uniform(-math.pi, math.pi)) for _ in range(6)]
+        depth = scene(*boxes)
+        depth[rng.random(depth.shape) < 0.03] = 0.0
+        grasps = np.column_stack([rng.uniform(40, 280, 10), rng.uniform(30, 210, 10), rng.uniform(-1.5, 1.5, 10),
+                                  rng.uniform(5, 60, 10), np.full(10, 10.0), np.linspace(0.9, 0.1, 10)])
+        _, commands = plan_grasps(grasps, depth, FX, FY, gripper)
+        z = [c.depth_m for c in commands if c is not None]
+        widest = max(zi * math.hypot(math.cos(a) / FX, math.sin(a) / FY)
+                     for zi, a in zip(z, grasps[[c is not None for c in commands], 2], strict=True))
+        for grasp, command in zip(grasps, commands, strict=True):
+            expected = reference_command(grasp, depth, FX, FY, gripper, widest)
+            assert (command is None) == (expected is None)
+            if command is not None:
+                got = (command.cx, command.cy, command.opening_m, command.tip_depth_m, command.reached)
+                assert got[:4] == pytest.approx(expected[:4], abs=1e-9) and got[4] == expected[4], trial
