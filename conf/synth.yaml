@@ -72,13 +72,37 @@ randomization:
   kinect_noise_scale: [0.7, 1.5]
   flying: [0.2, 0.8]
   range_depth: 0.4          # probability that the sensor depth is written as Euclidean range, not z
+  # object families (shares of all objects, the rest random_urdfs; set from the shared Cornell images' height
+  # bands, docs/data.md): standing boxes, things under 1.6 cm, long objects grasped in the middle; sizes in metres
+  tall_box: 0.22
+  thin: 0.3
+  long_middle: 0.33
+  tall_height: [0.07, 0.20]
+  thin_length: [0.06, 0.18]
+  long_length: [0.12, 0.25]
+  # appearance (effgrasp/synth/appearance.py): colours and textures (probabilities), per-object looks
   table_rgb: [0.2, 0.95]
+  table_neutral: 0.5        # probability of a grey / white / beige table (one level, ±0.04 tint)
   table_texture: 0.5
-  light_elevation_deg: [35.0, 90.0]
-  light_intensity: [0.4, 0.8]
-  ambient: [0.4, 0.8]
+  background_texture: 0.7   # probability of a texture on the floor and on each background box
+  object_texture: 0.6
+  dark_object: 0.15
+  shiny_object: 0.25        # white highlights of strength `specular` (0-1) and Phong exponent `shininess`
+  specular: [0.3, 0.9]
+  shininess: [8.0, 60.0]
+  # lighting (degrees above the table, any azimuth; TinyRenderer's coefficients) and cast shadows (probability)
+  light_elevation_deg: [20.0, 90.0]
+  light_intensity: [0.3, 1.0]
+  ambient: [0.2, 0.7]
+  light_specular: [0.0, 0.5]
+  shadow: 0.7
+  # camera: gain per channel, exposure (gain before the gamma, clipped), gamma, defocus blur (probability,
+  # σ in px at res=300), noise (σ, 0-255)
   white_balance: [0.85, 1.15]
+  exposure: [0.6, 1.6]
   gamma: [0.8, 1.25]
+  blur: 0.5
+  blur_px: [0.3, 1.5]
   rgb_noise: [0.0, 4.0]
 # Parallel-jaw gripper (metres, degrees); see effgrasp.synth.world.Gripper.
 gripper:

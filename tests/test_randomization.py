@@ -21,7 +21,7 @@ from effgrasp.synth.generate import generate_scenes
 from effgrasp.synth.grasp_files import read_grasps
 from effgrasp.synth.randomize import Randomization, draw
 from effgrasp.synth.scene_gripper import SceneGripper
-from effgrasp.synth.sensors import range_factor, sensor_depth
+from effgrasp.synth.sensors import depth_jumps, range_factor, sensor_depth
 from effgrasp.synth.world import Camera, Table, add_object, connect, render, reset_world
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +49,9 @@ def test_deterministic_by_seed_and_every_value_stored(scenes: list[Path], tmp_pa
         drawn = scene["randomization"]
         assert set(drawn) == {"camera", "table", "objects", "distractors", "sensor", "rgb"}
         assert scene["table"] == drawn["table"]
+        # every object carries the look drawn for it (its texture, tint, shine), in the drawn order
+        looks = [record["look"] for record in scene["objects"] if not record.get("distractor")]
+        assert looks and all(look in drawn["objects"]["looks"] for look in looks)
         camera = Camera.from_dict(scene["camera"])
         assert not camera.top_down and list(camera.principal_offset) == drawn["camera"]["principal_offset"]
         # the camera is where the drawn distance and tilt put it
@@ -112,7 +115,7 @@ def test_sensor_noise_only_on_valid_pixels_grows_with_distance_and_is_quantised(
 
 
 def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
-    checked = 0
+    checked = edges = 0
     for directory in scenes:
         prefix = directory / f"0_{directory.name}_"
         perfect = tifffile.imread(f"{prefix}perfect_depth.tiff")
@@ -132,12 +135,17 @@ def test_scene_sensor_depth_against_perfect(scenes: list[Path]) -> None:
         assert 0.0 < (~valid).mean() < 0.2 and np.isfinite(stereo).all()
         error = np.abs(stereo - perfect)[valid]
         assert np.median(error) > 1e-5 and np.percentile(error, 99) < 0.03
-        # the mask outline (an object edge in depth) loses pixels far more often than the open table
+        # the mask outline where it is a depth discontinuity loses pixels far more often than the open table
+        # (a thin object's outline is not: its few millimetres stay under the sensor's jump threshold)
         mask = cv2.imread(f"{prefix}mask.png", cv2.IMREAD_GRAYSCALE) > 0
         outline = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > cv2.erode(
             mask.astype(np.uint8), np.ones((3, 3), np.uint8))
-        assert (~valid)[outline].mean() > 3 * (~valid)[~outline].mean()
-    assert checked >= 1
+        outline &= cv2.dilate(depth_jumps(perfect, scene["randomization"]["sensor"]).astype(np.uint8),
+                              np.ones((3, 3), np.uint8)) > 0
+        if outline.sum() >= 10:
+            assert (~valid)[outline].mean() > 3 * (~valid)[~outline].mean()
+            edges += 1
+    assert checked >= 1 and edges >= 1
 
 
 def test_reader_inpaints_the_sensor_depth(scenes: list[Path]) -> None:

@@ -22,10 +22,11 @@ import numpy as np
 import pybullet
 import tifffile
 
+from effgrasp.synth.appearance import dress, highlights, texture_bank
 from effgrasp.synth.grasp_files import jacquard_lines
 from effgrasp.synth.labels import label_grasps, orthographic_height_map
-from effgrasp.synth.objects import native_extent, object_family, sample_object_records, settle
-from effgrasp.synth.randomize import Randomization, draw, table_textures
+from effgrasp.synth.objects import object_family, object_mix, record_extent, sample_object_records, settle
+from effgrasp.synth.randomize import Randomization, draw
 from effgrasp.synth.scene_gripper import SceneGripper
 from effgrasp.synth.world import (
     TIMESTEP_S,
@@ -49,19 +50,14 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
     grasps are found.  With ``validate`` only grasps that also succeed in :func:`effgrasp.synth.trials.grasp_trials`
     are written.  Returns the scene directory.
 
-    ``randomized`` (the values of :func:`effgrasp.synth.randomize.draw`) turns on the randomised look: table colour
-    or one of ``textures``, lighting, camera white balance / gamma / noise, and the sensor depth written as
+    ``randomized`` (the values of :func:`effgrasp.synth.randomize.draw`) turns on the randomised look
+    (:mod:`effgrasp.synth.appearance`: the table's, the floor's, the background's and the objects' colours and
+    ``textures``, lighting and shadows, the shiny objects' highlights; the camera's blur, white balance,
+    exposure, gamma and noise) and the sensor depth written as
     ``0_<id>_stereo_depth.tiff`` (holes = 0) beside the perfect depth; records with ``"distractor": true``
     are clutter (not in the mask, not required to be visible or inside the image).  ``table`` is the
     support plane (default: the ground plane)."""
     plane = reset_world(client, table)
-    if randomized is not None:
-        look = randomized["rgb"]
-        texture = -1
-        if look["table_texture"] >= 0 and textures:
-            texture = pybullet.loadTexture(textures[look["table_texture"] % len(textures)], physicsClientId=client)
-        pybullet.changeVisualShape(plane, -1, rgbaColor=look["table_rgba"], textureUniqueId=texture,
-                                   physicsClientId=client)
     bodies = []
     for record in records:
         body = add_object(client, record)
@@ -71,6 +67,7 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
     if randomized is None:
         steps = settle(client, bodies)
     else:  # several objects on a tilted table: a looser tolerance, fewer steps and solver iterations
+        dress(client, plane, bodies, records, randomized["rgb"], list(textures))
         pybullet.setPhysicsEngineParameter(numSolverIterations=10, physicsClientId=client)
         steps = settle(client, bodies, 360, 24, 5e-3)
     settled = []
@@ -107,6 +104,7 @@ def write_scene(client: int, out: str | Path, scene_id: str, records: list[dict[
     if randomized is not None:
         from effgrasp.synth.sensors import camera_rgb
 
+        rgb = highlights(rgb, depth, segmentation, camera, bodies, records, randomized["rgb"]["light"]["lightDirection"])
         rgb = camera_rgb(rgb, randomized["rgb"], rng)
     cv2.imwrite(f"{prefix}RGB.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(f"{prefix}mask.png", objects.astype(np.uint8) * 255)
@@ -164,7 +162,7 @@ def generate_scenes(out: str | Path, scenes: int, res: int = 300, seed: int = 0,
     client, used = connect(renderer)
     directories = []
     textures_dir = tempfile.TemporaryDirectory() if randomize else None
-    textures = table_textures(textures_dir.name, seed=seed) if textures_dir is not None else []
+    textures = texture_bank(textures_dir.name, seed=seed) if textures_dir is not None else []
     ranges = randomization or Randomization()
     try:
         for index in tqdm(range(scenes), disable=not progress, desc="scenes", unit="scene"):
@@ -212,36 +210,32 @@ def randomized_camera(values: dict[str, Any], res: int) -> Camera:
                   principal_offset=tuple(float(v) for v in cam["principal_offset"]))
 
 
-def _record_extent(record: dict[str, Any]) -> float:
-    """Largest side (metres) of an object record."""
-    if record["kind"] == "box":
-        return 2.0 * max(record["half_extents"])
-    if record["kind"] == "cylinder":
-        return max(record["length"], 2.0 * record["radius"])
-    return record["scale"] * native_extent(record["object_id"])
-
-
 def randomized_records(rng: np.random.Generator, values: dict[str, Any], family: Sequence[int], shape: str,
                        table: Table) -> list[dict[str, Any]]:
-    """Object records (:func:`sample_object_records` with the drawn count, extent range and spread, dropped
-    onto the table) followed by the flat distractor plates (``"distractor": true``: static bodies lying on
-    the table, so that they cost no settling)."""
+    """Object records (:func:`sample_object_records` with the drawn count, extent range and spread, the kinds
+    drawn by :func:`effgrasp.synth.objects.object_mix` of the drawn families' shares, each with its drawn
+    ``look``; dropped onto the table) followed by the flat distractor plates (``"distractor": true``: static
+    bodies lying on the table, so that they cost no settling)."""
     drawn = values["objects"]
-    records = sample_object_records(rng, family, drawn["count"], shape, tuple(drawn["extent_range"]),
-                                    drawn["spread"])
+    mix = object_mix(drawn["shares"], shape)
+    records = sample_object_records(rng, family, drawn["count"], shape if mix is None else "mixed",
+                                    tuple(drawn["extent_range"]), drawn["spread"], mix, drawn["sizes"])
+    for record, look in zip(records, drawn["looks"], strict=True):
+        record["look"] = look
+        record["rgba"] = look["rgba"] or record["rgba"]
     x0, y0 = values["camera"]["look_at"]
     # apart, so that the objects fall side by side instead of onto each other (object-object contacts
     # make a physics step 4x dearer); an object that finds no free place in 20 draws is left out
     half_view = values["camera"]["distance"] * math.tan(math.radians(values["camera"]["fov_deg"]) / 2.0)
     placed: list[dict[str, Any]] = []
     for index, record in enumerate(records):
-        size = _record_extent(record)
+        size = record_extent(record)
         if not math.isfinite(size):  # random_urdfs 168's mesh has NaN vertices: never place it
             continue
         reach = max(0.42 * half_view - size / 2.0, 0.0)
         for _ in range(20):
             x, y = (float(v) for v in rng.uniform(-reach, reach, size=2))
-            if all(math.dist((x + x0, y + y0), other["position"][:2]) >= 0.55 * (size + _record_extent(other))
+            if all(math.dist((x + x0, y + y0), other["position"][:2]) >= 0.55 * (size + record_extent(other))
                    for other in placed):
                 break
         else:
@@ -264,15 +258,18 @@ def randomized_records(rng: np.random.Generator, values: dict[str, Any], family:
 MANIFEST = "manifest.json"
 # What made a set besides its settings: bumped whenever the same settings give other scenes.  1: the generator
 # before manifests recorded it (BLAS products and numpy's transcendental functions: last bits differed between
-# hosts); 2: host-independent arithmetic (`effgrasp.synth.arithmetic.matmul`), content hashes.
+# hosts); 2: host-independent arithmetic (`effgrasp.synth.arithmetic.matmul`), content hashes.  Randomised sets:
+# 3, the appearance (textures, looks, shadows, exposure, blur) and the object families of issue 41.
 GENERATOR = 2
+RANDOMIZED_GENERATOR = 3
 # Manifest entries that describe a set's content and where it was made, not what was asked for: not compared.
 RECORDED_ONLY = ("content", "environment")
 
 
 def generation_manifest(scenes: int, settings: dict[str, Any]) -> dict[str, Any]:
     """The plain-data record of a generation: the count, every :func:`generate_scenes` setting (the
-    function's defaults filled in for those not given, ``progress`` left out) and :data:`GENERATOR`;
+    function's defaults filled in for those not given, ``progress`` left out) and :data:`GENERATOR`
+    (:data:`RANDOMIZED_GENERATOR` for a randomised set, so that older randomised folders are refused);
     randomised sets record the ranges in force (the defaults when none are given), so a change of the
     generator's defaults is a change of the set."""
     unknown = set(settings) - set(_GENERATE_DEFAULTS) - {"progress"}
@@ -286,7 +283,8 @@ def generation_manifest(scenes: int, settings: dict[str, Any]) -> dict[str, Any]
     else:
         record["randomization"] = None
     record["gripper"] = (SceneGripper.from_dict(gripper) if isinstance(gripper, dict) else gripper or SceneGripper()).to_dict()
-    return json.loads(json.dumps({"scenes": int(scenes), **record, "generator": GENERATOR}))
+    generator = RANDOMIZED_GENERATOR if record.get("randomize") else GENERATOR
+    return json.loads(json.dumps({"scenes": int(scenes), **record, "generator": generator}))
 
 
 def _settings_of(manifest: dict[str, Any]) -> dict[str, Any]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,7 @@ import pybullet
 import pybullet_data
 
 from effgrasp.synth.arithmetic import norm
+from effgrasp.synth.families import FAMILY_VARIANTS, family_record
 
 OBJECT_COUNT = 1000
 FAMILIES = ("train", "test")
@@ -62,15 +63,18 @@ def random_quaternion(rng: np.random.Generator) -> list[float]:
 
 def sample_object_records(rng: np.random.Generator, family: Sequence[int], objects_per_scene: int = 1,
                           shape: str = "urdf", extent_range: tuple[float, float] = (0.04, 0.10),
-                          spread: float = 0.03) -> list[dict[str, Any]]:
+                          spread: float = 0.03, shares: Mapping[str, float] | None = None,
+                          sizes: Mapping[str, Sequence[float]] | None = None) -> list[dict[str, Any]]:
     """Random object records (before settling) for one scene; see :func:`effgrasp.synth.world.add_object`.
 
     ``urdf`` objects are scaled so that their largest extent is uniform in ``extent_range`` (metres); ``bar``
     is a thin box (8-12 cm × 1.2-2 cm × 1.5-2.5 cm) lying flat with a random yaw; ``box`` a box of 2-6 cm
-    sides.  ``mixed`` draws each object's kind by ``MIXED_SHARES``, else a ``urdf`` one: the flat, thin
-    things of real tables that random_urdfs lacks (pens, tools, phones), each lying flat with a random yaw and
-    its length uniform in ``extent_range``: a ``rod`` (box 0.7-2 cm wide, 0.6-1.8 cm tall), a ``cylinder``
-    (0.7-2.4 cm across) and a ``slab`` (box 30-70 % as wide as long, at least 2 cm, 0.8-2.5 cm tall).
+    sides.  ``mixed`` draws each object's kind by ``shares`` (default ``MIXED_SHARES``), else a ``urdf`` one:
+    the flat, thin things of real tables that random_urdfs lacks (pens, tools, phones), each lying flat with a
+    random yaw and its length uniform in ``extent_range``: a ``rod`` (box 0.7-2 cm wide, 0.6-1.8 cm tall), a
+    ``cylinder`` (0.7-2.4 cm across) and a ``slab`` (box 30-70 % as wide as long, at least 2 cm, 0.8-2.5 cm
+    tall); the randomised scenes' ``shares`` (:func:`object_mix`) add the families of
+    :mod:`effgrasp.synth.families` (``tall_box``, ``thin``, ``long_middle``, sized by ``sizes``).
     Positions are uniform in a square of half side ``spread`` (+ 2 cm per extra object).
     """
     half_side = spread + 0.02 * (objects_per_scene - 1)
@@ -82,13 +86,18 @@ def sample_object_records(rng: np.random.Generator, family: Sequence[int], objec
         kind = shape
         if shape == "mixed":
             draw, kind = rng.random(), "urdf"
-            for name, share in MIXED_SHARES.items():
+            for name, share in (MIXED_SHARES if shares is None else shares).items():
                 if draw < share:
                     kind = name
                     break
                 draw -= share
         if kind in MIXED_SHARES:
             records.append(_flat_primitive(rng, kind, extent_range, [x, y], drop, rgba))
+            continue
+        if kind in FAMILY_VARIANTS:
+            if sizes is None:
+                raise ValueError(f"object family {kind!r} needs the sizes of effgrasp.synth.randomize.draw")
+            records.append(family_record(rng, kind, sizes, [x, y], drop, rgba))
             continue
         if kind == "urdf":
             object_id = int(rng.choice(family))
@@ -132,6 +141,36 @@ def _flat_primitive(rng: np.random.Generator, kind: str, extent_range: tuple[flo
     orientation = list(pybullet.getQuaternionFromEuler([0.0, 0.0, yaw]))
     return dict(kind="box", object_id=-1, half_extents=[length / 2.0, width / 2.0, height / 2.0], mass=0.1,
                 position=[xy[0], xy[1], drop + height / 2.0], orientation=orientation, rgba=rgba)
+
+
+def object_mix(families: Mapping[str, float], shape: str) -> dict[str, float] | None:
+    """The share of each kind of object in a randomised scene (what ``mixed`` draws by), from the families'
+    shares (``tall_box``, ``thin``, ``long_middle``: :class:`effgrasp.synth.randomize.Randomization`): for
+    ``shape="urdf"`` the families themselves (the rest ``random_urdfs``); for ``mixed`` also ``MIXED_SHARES``'
+    rods, cylinders and slabs, which take their share of what the families leave (by default half of it, as
+    they take half of all objects without the families); ``None`` for ``bar`` and ``box`` (that shape alone)."""
+    if shape not in ("urdf", "mixed"):
+        return None
+    mix = {name: float(share) for name, share in families.items()}
+    rest = 1.0 - math.fsum(mix.values())
+    if shape == "mixed":
+        mix.update({name: share * rest for name, share in MIXED_SHARES.items()})
+    return mix
+
+
+def record_extent(record: dict[str, Any]) -> float:
+    """Largest side (metres) of an object record: a box's, a cylinder's, a mesh's at its scale; for a
+    ``compound``, the diameter of the circle about the body origin that holds every part."""
+    if record["kind"] == "box":
+        return 2.0 * max(record["half_extents"])
+    if record["kind"] == "cylinder":
+        return max(record["length"], 2.0 * record["radius"])
+    if record["kind"] == "compound":
+        reach = [math.hypot(*part["position"][:2]) + (max(part["half_extents"]) if part["shape"] == "box" else
+                                                        max(part.get("length", 0.0) / 2.0, part["radius"]))
+                 for part in record["parts"]]
+        return 2.0 * max(reach)
+    return record["scale"] * native_extent(record["object_id"])
 
 
 def settle(client: int, bodies: Sequence[int], max_steps: int = 720, min_steps: int = 24,

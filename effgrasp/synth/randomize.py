@@ -2,11 +2,12 @@
 
 :class:`Randomization` holds the ranges (``conf/synth.yaml``'s ``randomization`` node mirrors it);
 :func:`draw` turns them into one scene's values from the scene's random generator (all of them are stored in
-``scene.json`` under ``"randomization"``, so a scene can be replayed); :func:`table_textures` writes the
-procedural table textures.  The models that apply the drawn values to the rendered images live in
-:mod:`effgrasp.synth.sensors`: :func:`effgrasp.synth.sensors.sensor_depth` turns the perfect depth into the
-sensor depth written as ``0_<id>_stereo_depth.tiff`` (kinds ``clean``, ``stereo`` and ``kinect``), and
-:func:`effgrasp.synth.sensors.camera_rgb` applies the camera's white balance, gamma and noise to the RGB.
+``scene.json`` under ``"randomization"``, so a scene can be replayed).  The models that apply the drawn values
+live in :mod:`effgrasp.synth.sensors`: :func:`effgrasp.synth.sensors.sensor_depth` turns the perfect depth
+into the sensor depth written as ``0_<id>_stereo_depth.tiff`` (kinds ``clean``, ``stereo`` and ``kinect``),
+and :func:`effgrasp.synth.sensors.camera_rgb` applies the camera's blur, white balance, exposure, gamma and
+noise to the RGB; the textures, object looks and highlights are :mod:`effgrasp.synth.appearance`'s, the
+object families :mod:`effgrasp.synth.families`'.
 
 Sizes are given at ``res = 300`` and scale with the image side: ``px_per_m`` is the image scale at the table
 (pixels per metre at the look-at point), drawn log-uniformly.  At 300² the default [200, 1700] px/m puts a
@@ -21,10 +22,9 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-import cv2
 import numpy as np
 
-from effgrasp.synth.arithmetic import cos_sin
+from effgrasp.synth.appearance import draw_look, draw_surfaces
 
 Range = tuple[float, float]
 
@@ -48,9 +48,25 @@ class Randomization:
     surfaces), otherwise the ``stereo`` model (``noise_sigma0`` m, ``noise_sigma2`` m per m², ``quant_step2``
     m per m²); both drop pixels at discontinuities (``edge_drop`` probability, ``edge_dilate_px`` integers)
     and in ``holes`` random disks (count, integers) of up to ``hole_radius_px``.  Whatever the kind, with
-    probability ``range_depth`` the sensor depth is written as Euclidean range instead of z.  RGB: ``table_rgb`` (each channel), ``table_texture`` (probability of a procedural
-    texture instead of a plain colour), ``light_elevation_deg``, ``light_intensity`` (diffuse coefficient),
-    ``ambient``, ``white_balance`` (gain per channel), ``gamma``, ``rgb_noise`` (σ, 0-255 scale).
+    probability ``range_depth`` the sensor depth is written as Euclidean range instead of z.
+
+    Object families (:mod:`effgrasp.synth.families`; shares of all objects, summing to at most 1, the rest
+    ``random_urdfs`` meshes of ``extent``): ``tall_box`` (standing boxes ``tall_height`` m tall), ``thin``
+    (plates, sticks, pens, cables, glasses and flat tools under 1.6 cm tall, ``thin_length`` m long),
+    ``long_middle`` (bars ``long_length`` m long with a bulky end, a crossbar or an arm: graspable in the
+    middle).  Each size is capped by the view as ``extent`` is (its low end then at most 60 % of the cap).
+
+    Appearance (:mod:`effgrasp.synth.appearance`, :func:`effgrasp.synth.sensors.camera_rgb`): ``table_rgb``
+    (each channel, 0-1; with probability ``table_neutral`` one grey level with ±0.04 of tint per channel: white,
+    grey, beige tables), ``table_texture`` (probability of a texture on a finite table, any kind of
+    :data:`effgrasp.synth.appearance.TEXTURE_KINDS`), ``background_texture`` (probability, for the floor and each
+    background box of a finite table); per object ``object_texture``, ``dark_object`` and ``shiny_object``
+    (probabilities) with the highlight's ``specular`` (0-1 of white) and ``shininess`` (Phong exponent).
+    Lighting: ``light_elevation_deg`` (degrees above the table, the azimuth uniform), ``light_intensity``
+    (diffuse coefficient), ``ambient``, ``light_specular`` (TinyRenderer's specular coefficient), ``shadow``
+    (probability of cast shadows).  Camera: ``white_balance`` (gain per channel), ``exposure`` (one gain before
+    the gamma, clipped at white), ``gamma``, ``blur`` (probability of a Gaussian defocus blur) of ``blur_px``
+    (σ, pixels at res 300), ``rgb_noise`` (σ, 0-255 scale).
     """
 
     px_per_m: Range = (200.0, 1700.0)
@@ -81,14 +97,38 @@ class Randomization:
     kinect_noise_scale: Range = (0.7, 1.5)
     flying: Range = (0.2, 0.8)
     range_depth: float = 0.4
+    tall_box: float = 0.22
+    thin: float = 0.3
+    long_middle: float = 0.33
+    tall_height: Range = (0.07, 0.20)
+    thin_length: Range = (0.06, 0.18)
+    long_length: Range = (0.12, 0.25)
     table_rgb: Range = (0.2, 0.95)
+    table_neutral: float = 0.5
     table_texture: float = 0.5
-    light_elevation_deg: Range = (35.0, 90.0)
-    light_intensity: Range = (0.4, 0.8)
-    ambient: Range = (0.4, 0.8)
+    background_texture: float = 0.7
+    object_texture: float = 0.6
+    dark_object: float = 0.15
+    shiny_object: float = 0.25
+    specular: Range = (0.3, 0.9)
+    shininess: Range = (8.0, 60.0)
+    light_elevation_deg: Range = (20.0, 90.0)
+    light_intensity: Range = (0.3, 1.0)
+    ambient: Range = (0.2, 0.7)
+    light_specular: Range = (0.0, 0.5)
+    shadow: float = 0.7
     white_balance: Range = (0.85, 1.15)
+    exposure: Range = (0.6, 1.6)
     gamma: Range = (0.8, 1.25)
+    blur: float = 0.5
+    blur_px: Range = (0.3, 1.5)
     rgb_noise: Range = (0.0, 4.0)
+
+    def __post_init__(self) -> None:
+        shares = self.tall_box + self.thin + self.long_middle
+        if min(self.tall_box, self.thin, self.long_middle) < 0 or shares > 1.0 + 1e-9:
+            raise ValueError(f"randomization: the object families' shares tall_box + thin + long_middle "
+                             f"({self.tall_box:g} + {self.thin:g} + {self.long_middle:g}) must be >= 0 and sum to at most 1")
 
     @classmethod
     def from_dict(cls, record: dict[str, Any] | None) -> Randomization:
@@ -110,6 +150,12 @@ def _uniform(rng: np.random.Generator, bounds: Range) -> float:
 
 def _integer(rng: np.random.Generator, bounds: Range) -> int:
     return int(rng.integers(int(bounds[0]), int(bounds[1]) + 1))
+
+
+def _capped(bounds: Range, cap: float) -> list[float]:
+    """``[low, high]`` of ``bounds`` with ``high`` at most ``cap`` and ``low`` then at most 60 % of it (metres)."""
+    high = min(bounds[1], cap)
+    return [min(bounds[0], 0.6 * high), high]
 
 
 def _exit_distance(offset: np.ndarray, half: np.ndarray, direction: np.ndarray) -> float:
@@ -170,10 +216,12 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
         ``camera`` (``fov_deg``, ``px_per_m`` at this ``res``, ``distance`` m from the look-at point, ``tilt_deg``,
         ``azimuth_deg``, ``principal_offset`` px, ``look_at`` (x, y) m), ``table``
         (:class:`effgrasp.synth.world.Table` fields),
-        ``objects`` (count, ``extent_range`` m, ``spread`` m), ``distractors`` (list of box half extents
-        and yaw), ``sensor`` (the values of :func:`effgrasp.synth.sensors.sensor_depth`: ``kind`` from
-        :func:`sensor_kind`, ``depth_as`` ``"z"`` or ``"range"``, the noise and hole parameters), ``rgb`` (table
-        colour / texture index, lighting, white balance, gamma, noise).
+        ``objects`` (count, ``extent_range`` m, ``spread`` m, the families' ``shares`` and ``sizes`` (m, capped
+        by the view), one :func:`effgrasp.synth.appearance.draw_look` per object as ``looks``), ``distractors``
+        (list of box half extents and yaw), ``sensor`` (the values of :func:`effgrasp.synth.sensors.sensor_depth`:
+        ``kind`` from :func:`sensor_kind`, ``depth_as`` ``"z"`` or ``"range"``, the noise and hole parameters),
+        ``rgb`` (table colour, the ``surfaces``' textures of :func:`effgrasp.synth.appearance.draw_surfaces`,
+        ``getCameraImage``'s lighting arguments, white balance, exposure, gamma, ``blur_px`` (0: none), noise).
     """
     zoom = res / 300.0
     low, high = ranges.px_per_m
@@ -184,7 +232,8 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
     count = min(_integer(rng, ranges.objects), max(1, int(view / 0.12)))
     # objects stay within 45 % of the view and (so that perspective does not push a tall one out of a
     # close-up) 35 % of the camera distance
-    extent_high = min(ranges.extent[1], 0.45 * view, 0.35 * fx / px_per_m)
+    cap = min(0.45 * view, 0.35 * fx / px_per_m)
+    extent_high = min(ranges.extent[1], cap)
     extent_low = min(ranges.extent[0], 0.6 * extent_high)
     camera = {"fov_deg": fov, "px_per_m": px_per_m, "distance": fx / px_per_m,
               "tilt_deg": _uniform(rng, ranges.tilt_deg), "azimuth_deg": _uniform(rng, (-180.0, 180.0)),
@@ -200,7 +249,9 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
                     "rgba": [float(v) for v in rng.uniform(0.1, 0.95, size=3)] + [1.0]}
                    for _ in range(_integer(rng, ranges.distractors))]
     objects = {"count": count, "extent_range": [extent_low, extent_high],
-               "spread": max(0.4 * half_view - 0.02 * (count - 1) - extent_high / 2, 0.003)}
+               "spread": max(0.4 * half_view - 0.02 * (count - 1) - extent_high / 2, 0.003),
+               "shares": {"tall_box": ranges.tall_box, "thin": ranges.thin, "long_middle": ranges.long_middle},
+               "sizes": {name: _capped(getattr(ranges, name), cap) for name in ("tall_height", "thin_length", "long_length")}}
     if rng.random() < ranges.table_finite:
         plates = max((math.hypot(*plate["xy"]) + max(plate["half_extents"][:2]) for plate in distractors), default=0.0)
         margin = max(objects["spread"] + extent_high / 2.0 + 0.02, plates + 0.02)
@@ -215,46 +266,26 @@ def draw(rng: np.random.Generator, ranges: Randomization, res: int) -> dict[str,
               "projector_side": 1 if rng.random() < 0.5 else -1}
     elevation = math.radians(_uniform(rng, ranges.light_elevation_deg))
     light_azimuth = rng.uniform(-math.pi, math.pi)
-    rgb = {"table_rgba": [_uniform(rng, ranges.table_rgb) for _ in range(3)] + [1.0],
-           "table_texture": int(rng.integers(0, TEXTURES)) if rng.random() < ranges.table_texture else -1,
+    neutral = bool(rng.random() < ranges.table_neutral)
+    grey = _uniform(rng, ranges.table_rgb)
+    table_rgba = [min(1.0, max(0.0, grey + _uniform(rng, (-0.04, 0.04)))) if neutral else _uniform(rng, ranges.table_rgb)
+                  for _ in range(3)] + [1.0]
+    surfaces = draw_surfaces(rng, ranges, len(table.get("background", ())), "size" in table)
+    if surfaces["table"] >= 0:  # a textured table: a light tint, the texture gives the colours
+        table_rgba = [_uniform(rng, (0.75, 1.0)) for _ in range(3)] + [1.0]
+    rgb = {"table_rgba": table_rgba, "table_neutral": neutral, "surfaces": surfaces,
            "light": {"lightDirection": [math.cos(elevation) * math.cos(light_azimuth),
                                         math.cos(elevation) * math.sin(light_azimuth), math.sin(elevation)],
                      "lightColor": [_uniform(rng, (0.85, 1.0)) for _ in range(3)],
                      "lightDiffuseCoeff": _uniform(rng, ranges.light_intensity),
                      "lightAmbientCoeff": _uniform(rng, ranges.ambient),
-                     "lightSpecularCoeff": _uniform(rng, (0.0, 0.3)), "shadow": int(rng.random() < 0.3)},
+                     "lightSpecularCoeff": _uniform(rng, ranges.light_specular),
+                     "shadow": int(rng.random() < ranges.shadow)},
            "white_balance": [_uniform(rng, ranges.white_balance) for _ in range(3)],
-           "gamma": _uniform(rng, ranges.gamma), "noise": _uniform(rng, ranges.rgb_noise)}
+           "exposure": _uniform(rng, ranges.exposure), "gamma": _uniform(rng, ranges.gamma),
+           "blur_px": _uniform(rng, ranges.blur_px) * zoom if rng.random() < ranges.blur else 0.0,
+           "noise": _uniform(rng, ranges.rgb_noise)}
+    objects["looks"] = [draw_look(rng, ranges) for _ in range(count)]
     return {"camera": camera, "table": table, "objects": objects, "distractors": distractors, "sensor": sensor,
             "rgb": rgb}
 
-
-TEXTURES = 6
-
-
-def table_textures(directory: str, size: int = 128, seed: int = 0) -> list[str]:
-    """Write ``TEXTURES`` procedural table textures (PNG, ``size``²: wood-like stripes, checkers, speckle,
-    blotches) into ``directory``; returns their paths.  The same ``seed`` gives the same images."""
-    from pathlib import Path
-
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
-    paths = []
-    for index in range(TEXTURES):
-        base = rng.uniform(0.3, 0.9, size=3).astype(np.float32)
-        kind = index % 3
-        if kind == 0:  # stripes with a wobble (wood grain)
-            wobble = cos_sin(6 * xx)[1]  # (math's sine: the same on every host, effgrasp.synth.arithmetic.cos_sin)
-            pattern = (0.5 + 0.5 * cos_sin(2 * np.pi * (rng.uniform(4, 12) * yy + 0.3 * wobble))[1]).astype(np.float32)
-        elif kind == 1:  # checkers
-            cells = int(rng.integers(2, 8))
-            pattern = ((np.floor(xx * cells) + np.floor(yy * cells)) % 2).astype(np.float32)
-        else:  # blurred speckle
-            pattern = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), rng.uniform(1, 4))
-            pattern = (pattern - pattern.min()) / max(float(np.ptp(pattern)), 1e-6)
-        contrast = rng.uniform(0.1, 0.4)
-        image = np.clip(base[None, None, :] * (1.0 - contrast + contrast * pattern[..., None]), 0, 1)
-        path = str(Path(directory) / f"table_{index}.png")
-        cv2.imwrite(path, (image[..., ::-1] * 255).astype(np.uint8))
-        paths.append(path)
-    return paths

@@ -1,5 +1,6 @@
 """Sensor models applied to a rendered scene: the noisy depth written as ``0_<id>_stereo_depth.tiff``
-(:func:`sensor_depth`) and the camera's colour response (:func:`camera_rgb`).
+(:func:`sensor_depth`) and the camera's colour response (:func:`camera_rgb`: blur, white balance, exposure,
+gamma, noise).
 
 Depth sensors, drawn per scene (``sensor["kind"]``, :func:`effgrasp.synth.randomize.sensor_kind`):
 
@@ -139,11 +140,18 @@ def _dropouts(z: np.ndarray, sensor: dict[str, Any], rng: np.random.Generator) -
 
 
 def camera_rgb(rgb: np.ndarray, values: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
-    """``(H, W, 3)`` uint8 rendered RGB → the same with per-channel gain, gamma and Gaussian noise."""
+    """``(H, W, 3)`` uint8 rendered RGB → the camera's image: a Gaussian blur of σ ``blur_px`` pixels (defocus;
+    none when 0 or absent), then per channel ``255 · clip(exposure · white_balance · x, 0, 1) ^ gamma`` (x the
+    rendered level / 255: the exposure is one gain before the gamma, what it pushes beyond white clips; 1 when
+    absent), then Gaussian noise of σ ``noise`` levels, rounded and clipped to uint8."""
+    sigma = float(values.get("blur_px", 0.0))
+    if sigma > 0.0:  # (8-bit Gaussian blur: OpenCV's bit-exact fixed-point kernel, the same on every host)
+        rgb = cv2.GaussianBlur(rgb, (0, 0), sigma)
     levels = np.arange(256, dtype=np.float32) / 255.0
     gamma = float(np.float32(values["gamma"]))
+    exposure = float(values.get("exposure", 1.0))
     # (the power from math, not numpy's: the same curve on every host, effgrasp.synth.arithmetic.power)
-    table = np.stack([power(np.clip(levels * gain, 0.0, 1.0), gamma) * 255.0
+    table = np.stack([power(np.clip(levels * (gain * exposure), 0.0, 1.0), gamma) * 255.0
                       for gain in values["white_balance"]], axis=1)  # (256, 3) per-channel curve
     image = cv2.LUT(rgb, np.rint(table).astype(np.uint8)[:, None, :])
     noise = rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(values["noise"])

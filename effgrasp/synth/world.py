@@ -30,6 +30,7 @@ import pybullet
 import pybullet_data
 
 from effgrasp.synth.arithmetic import matmul, norm
+from effgrasp.synth.families import compound_body
 
 TIMESTEP_S = 1.0 / 240.0
 GRAVITY = -9.81
@@ -304,8 +305,10 @@ def add_object(client: int, record: dict[str, Any]) -> int:
 
     Records: ``{"kind": "urdf", "urdf": path relative to pybullet_data, "scale": globalScaling, ...}`` or
     ``{"kind": "box", "half_extents": [hx, hy, hz] metres, "mass": kg, ...}`` or ``{"kind": "cylinder",
-    "radius": m, "length": m, "mass": kg, ...}`` (axis along its local z); all with ``position``
-    (x, y, z) and ``orientation`` (quaternion x, y, z, w) and optionally ``rgba``.
+    "radius": m, "length": m, "mass": kg, ...}`` (axis along its local z) or ``{"kind": "compound", "parts":
+    [...], "mass": kg, ...}`` (boxes, cylinders and spheres in the body frame:
+    :func:`effgrasp.synth.families.compound_body`); all with ``position`` (x, y, z) and ``orientation``
+    (quaternion x, y, z, w) and optionally ``rgba``; other keys (``family``, ``look`` ...) are not read here.
     """
     position = record["position"]
     orientation = record["orientation"]
@@ -334,6 +337,8 @@ def add_object(client: int, record: dict[str, Any]) -> int:
         body = pybullet.createMultiBody(float(record.get("mass", 0.1)), collision, visual, position, orientation,
                                         physicsClientId=client)
         pybullet.changeDynamics(body, -1, lateralFriction=1.0, **rolling, physicsClientId=client)
+    elif record["kind"] == "compound":
+        body = compound_body(client, record)
     else:
         raise ValueError(f"unknown object kind {record['kind']!r}")
     if "rgba" in record and record["kind"] == "urdf":
