@@ -42,6 +42,13 @@ test-full: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m effgrasp.demo $(if $(REGENERATE),regenerate=true)
 
+# effgrasp-app: a local page to try checkpoints on your own frames, on 127.0.0.1 and a free port (printed), with the
+# shipped weights/*.ckpt; APP_ARGS="--port 8000 --checkpoints DIR_OR_FILES ..." (docs/app.md).
+APP_ARGS ?=
+.PHONY: app
+app: $(STAMP)
+	$(VENV)/bin/effgrasp-app $(APP_ARGS)
+
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 

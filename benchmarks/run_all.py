@@ -53,6 +53,7 @@ SUITES: dict[str, tuple[str, dict]] = {
     "int8": ("bench_model:measure_int8", {"threads": 2, "runs": 10}),  # module:function when not measure()
     "detector-int8": ("bench_detector:measure_int8", {"threads": 2, "repeats": 20}),
     "gripper": ("bench_gripper", {"repeats": 200}),
+    "app": ("bench_app", {"threads": 2, "repeats": 10}),
 }
 # EFFGRASP_BENCH_RUNS=N: every suite's runs / repeats / rounds / passes set to N (a check that the suites run,
 # e.g. N=2; its figures are not timings to record).
