@@ -37,15 +37,25 @@ def randomization_summary(ranges: Randomization, mixed: bool = False) -> str:
     clean = ranges.clean_sensor
     kinect = (1.0 - clean) * ranges.kinect
     plates = "" if ranges.distractors[1] == 0 else f" plus {_span(ranges.distractors)} flat plates"
-    flat = " (half of the objects flat rods, cylinders and slabs: `--shape mixed`)" if mixed else ""
+    meshes = 1.0 - ranges.tall_box - ranges.thin - ranges.long_middle
+    flat = " (half of the meshes' share flat rods, cylinders and slabs: `--shape mixed`)" if mixed else ""
+    families = (f": {_share(ranges.tall_box)} tall boxes ({_span(ranges.tall_height, 100.0)} cm), "
+                f"{_share(ranges.thin)} thin things under 1.6 cm ({_span(ranges.thin_length, 100.0)} cm long: plates, "
+                f"sticks, pens, cables, glasses, tools), {_share(ranges.long_middle)} long objects "
+                f"({_span(ranges.long_length, 100.0)} cm, graspable in the middle) and {_share(meshes)} random_urdfs "
+                f"meshes of {_span(ranges.extent, 100.0)} cm{flat}")
+    looks = (f"textures on {_share(ranges.object_texture)} of the objects ({_share(ranges.dark_object)} dark, "
+             f"{_share(ranges.shiny_object)} shiny), on {_share(ranges.table_texture)} of the tables and "
+             f"{_share(ranges.background_texture)} of floors and walls; light from {_span(ranges.light_elevation_deg, unit='°')} "
+             f"elevation at any azimuth with cast shadows in {_share(ranges.shadow)} of the scenes; white balance, "
+             f"exposure {_span(ranges.exposure)}, gamma, blur in {_share(ranges.blur)}, noise")
     return (f"image scale {_span(ranges.px_per_m)} px/m at 300², FOV {_span(ranges.fov_deg, unit='°')}, camera "
             f"tilt {_span(ranges.tilt_deg, unit='°')} at any azimuth, principal point ±{ranges.principal_px[1]:g} px; "
             f"in {_share(finite)} of the scenes a finite table ({_span(ranges.table_size)} m sides) over a floor "
             f"{_span(ranges.floor_drop)} m below, with a wall beyond the far edge in {_share(ranges.wall)} of those "
             f"({_share(wall)} of all scenes) and {_span(ranges.floor_clutter)} boxes on the floor (at least one in "
-            f"{_share(clutter)} of all scenes), else the endless plane; {_span(ranges.objects)} objects of "
-            f"{_span(ranges.extent, 100.0)} cm{plates}{flat}, table colour / texture, lighting, white balance, "
-            f"gamma, noise.  Sensor depth: none (the perfect depth) in {_share(clean)} of the scenes, the "
+            f"{_share(clutter)} of all scenes), else the endless plane; {_span(ranges.objects)} objects{families}"
+            f"{plates}; {looks}.  Sensor depth: none (the perfect depth) in {_share(clean)} of the scenes, the "
             f"structured-light model in {_share(kinect)}, the stereo model in {_share(1.0 - clean - kinect)}; "
             f"written as Euclidean range instead of z in {_share(ranges.range_depth)}")
 

@@ -42,12 +42,19 @@ projected back through the camera (:func:`effgrasp.synth.labels.label_grid`,
 :func:`effgrasp.synth.labels.ortho_to_image`); surfaces hidden from the camera read as the lowest visible
 neighbour.  Off, the output is byte-identical to the fixed top-down generator.
 
-Modules: :mod:`~effgrasp.synth.world` (pybullet world, camera, table, gripper), :mod:`~effgrasp.synth.objects`
-(object families and records, settling), :mod:`~effgrasp.synth.labels` (height map, analytic check,
-projections), :mod:`~effgrasp.synth.grasp_files` (Jacquard's grasp text), :mod:`~effgrasp.synth.randomize`
-(ranges and draws), :mod:`~effgrasp.synth.sensors` (depth sensors, colour response),
-:mod:`~effgrasp.synth.generate` (scenes), :mod:`~effgrasp.synth.trials` (simulated grasp trials),
-:mod:`~effgrasp.synth.cli` (``effgrasp-synth``).
+Randomised scenes also draw their looks (:mod:`~effgrasp.synth.appearance`: procedural textures on objects,
+tables, floors and walls, dark and shiny objects, light direction and cast shadows; exposure, blur and noise in
+:func:`effgrasp.synth.sensors.camera_rgb`) and their objects from the families real tables hold
+(:mod:`~effgrasp.synth.families`: tall boxes, thin things under 1.6 cm, long objects graspable in the middle,
+beside the random_urdfs meshes), with the shares of :class:`effgrasp.synth.randomize.Randomization`.
+
+Modules: :mod:`~effgrasp.synth.world` (pybullet world, camera, table), :mod:`~effgrasp.synth.scene_gripper`
+(the scenes' gripper), :mod:`~effgrasp.synth.objects` (object records, the mix, settling),
+:mod:`~effgrasp.synth.families` and :mod:`~effgrasp.synth.appearance` (above), :mod:`~effgrasp.synth.labels`
+(height map, analytic check, projections), :mod:`~effgrasp.synth.grasp_files` (Jacquard's grasp text),
+:mod:`~effgrasp.synth.randomize` (ranges and draws), :mod:`~effgrasp.synth.sensors` (depth sensors, colour
+response), :mod:`~effgrasp.synth.arithmetic` (host-independent arithmetic), :mod:`~effgrasp.synth.generate`
+(scenes), :mod:`~effgrasp.synth.trials` (simulated grasp trials), :mod:`~effgrasp.synth.cli` (``effgrasp-synth``).
 
 Labels (:func:`effgrasp.synth.labels.label_grasps`): antipodal candidates (random centres on the objects × ``n_angles`` angles)
 are checked analytically on the orthographic height map (:func:`effgrasp.synth.labels.orthographic_height_map`)
