@@ -28,16 +28,14 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The suite runs in four pytest processes: one process for all of it crashed (SIGSEGV, no Python traceback)
-# after about 770 tests, at different tests on different runs (litdata's shard reader, a scene generation),
-# never in a shorter run of the same tests (docs/install.md).
-TEST_GROUPS := "tests/test_[a-e]*.py" "tests/test_[f-o]*.py" "tests/test_[p-r]*.py" "tests/test_[s-z]*.py"
+# The whole suite in one pytest process; its last line holds the totals. (It ran in four processes while an
+# OpenVINO bug killed one process after about 770 tests: docs/install.md.)
 test: $(STAMP)
-	for group in $(TEST_GROUPS); do $(PY) -m pytest -m "not slow" -q $$group || exit $$?; done
+	$(PY) -m pytest -m "not slow" -q tests
 
 # The tests marked slow too (demo-sized fp32 vs bf16 runs: tens of minutes on a CPU without bf16 units).
 test-full: $(STAMP)
-	for group in $(TEST_GROUPS); do $(PY) -m pytest -q $$group || exit $$?; done
+	$(PY) -m pytest -q tests
 
 demo: $(STAMP)
 	$(PY) -m effgrasp.demo $(if $(REGENERATE),regenerate=true)

@@ -54,6 +54,7 @@ from effgrasp.sessions import (
     export_onnx,
     model_session,
     onnx_session,
+    openvino_core,
     openvino_session,
     ort_options,
     require_openvino,
@@ -259,8 +260,8 @@ def quantize_onnxruntime(fp32_onnx: Path, out: Path, inputs: np.ndarray, keep_fp
 def nncf_threads(threads: int | None = None) -> Iterator[None]:
     """Within the block NNCF compiles the models it infers while quantising (statistics, bias correction) with
     ``threads`` inference threads (`thread_count`) and f32 precision; by itself it passes only the precision,
-    so OpenVINO takes every core whatever ``OMP_NUM_THREADS`` says."""
-    ov = require_openvino()
+    so OpenVINO takes every core whatever ``OMP_NUM_THREADS`` says. They are compiled on `openvino_core`."""
+    require_openvino()
     from nncf.openvino import engine
 
     original = engine.OVNativeEngine.__init__
@@ -269,7 +270,7 @@ def nncf_threads(threads: int | None = None) -> Iterator[None]:
         config: dict[str, Any] = {"INFERENCE_NUM_THREADS": thread_count(threads)}
         if use_fp32_precision:
             config["INFERENCE_PRECISION_HINT"] = "f32"
-        compiled = ov.Core().compile_model(model, "CPU", config)
+        compiled = openvino_core().compile_model(model, "CPU", config)
         self.engine = engine.OVCompiledModelEngine(compiled, engine.model_has_state(model))
 
     engine.OVNativeEngine.__init__ = compile_with_threads

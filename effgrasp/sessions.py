@@ -6,7 +6,7 @@
   temporary file), both with `ort_options`: intra-op threads = `thread_count` (torch's, which follow
   ``OMP_NUM_THREADS``), one inter-op thread, no spinning threads.
 - OpenVINO (the ``effgrasp[int8]`` extra; `require_openvino`): `openvino_session` of an ONNX graph or an
-  int8 ``.xml``, f32 wherever the model is not int8.
+  int8 ``.xml``, f32 wherever the model is not int8, compiled on the process's one Core (`openvino_core`).
 
 Every session (`OrtMaps`, `OpenVinoMaps`, `model_session`) is called as ``session(image)`` with ``image``
 ``(B, C, S, S)`` float32 and returns ``{"q", "cos", "sin", "width"}``, each ``(B, 1, S, S)`` float32 numpy.
@@ -15,6 +15,7 @@ Which runtime and precision a run uses, the int8 calibration and quantisation: `
 
 from __future__ import annotations
 
+import functools
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -130,14 +131,26 @@ class OpenVinoMaps:
         return {name: np.array(results[port]) for name, port in zip(MAP_KEYS, self.outputs, strict=True)}
 
 
+@functools.cache
+def openvino_core() -> Any:
+    """The process's one ``ov.Core``: every model effgrasp compiles (sessions, NNCF's calibration) uses it.
+
+    OpenVINO's CPU plugin (one per ``Core``) gives the thread that creates it an alternate signal stack and,
+    when destroyed, unmaps it but restores the previous one only if its own is still current: two plugins
+    released in the order they were made leave that thread on unmapped memory, and the next signal with a
+    Python handler (torch's SIGCHLD handler once a loader has had workers, Ctrl-C) kills the process with
+    SIGSEGV and no traceback (openvino 2026.5, docs/install.md). One Core, kept to the end, makes one plugin."""
+    return require_openvino().Core()
+
+
 def openvino_session(path: str | Path, threads: int | None = None) -> OpenVinoMaps:
     """OpenVINO's CPU plugin running the model file ``path`` (ONNX, or an int8 ``.xml``), ``threads``
     inference threads (None: torch's), latency hint, and f32 as the precision of whatever is not int8 (the
     plugin would pick bf16 on a CPU with AMX: figures would then depend on the host)."""
-    ov = require_openvino()
+    require_openvino()
     config = {"INFERENCE_NUM_THREADS": thread_count(threads), "PERFORMANCE_HINT": "LATENCY",
               "INFERENCE_PRECISION_HINT": "f32"}
-    return OpenVinoMaps(ov.Core().compile_model(str(path), "CPU", config))
+    return OpenVinoMaps(openvino_core().compile_model(str(path), "CPU", config))
 
 
 def model_session(path: str | Path, runtime: str, threads: int | None = None) -> OrtMaps | OpenVinoMaps:
