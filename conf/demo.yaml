@@ -33,13 +33,11 @@ figures: 4
 # Any further overrides of the train config.
 train_overrides: []
 # The figures results.md checks (fractions of the 100 test scenes), ones the demo meets on every host measured.
-# Training rounds differently per CPU (torch's kernels) and per code change (the target encoder's last bits), so
-# the same scenes and seed give other nets: test top-1 95-99 % in every fresh-clone run; simulated-trial
-# success 81, 81 and 84 % on AVX-512 Xeons, 74, 70 and 62 % (62/100, 95 % CI 52.2-70.9) on a 2-core AVX2-only AMD
-# EPYC (docs/results/demo.md). Trial success is the looser of the two and spreads more than a binomial's 4.6
-# points (the nets differ, not only the draws): the rectangle metric passes a top-1 grasp a few pixels or
-# degrees off that the trial drops (a labelled grasp succeeds in 97 of 100 trials). Its goal sits 1.5 binomial
-# standard deviations below the lowest run.
+# Training rounds differently per CPU (torch's kernels) and per code change, so the same scenes and seed give
+# other nets: test top-1 95-99 % in every fresh-clone run. Trial success is the grasp the detector executes with
+# the command planned from the depth map (effgrasp/gripper.py): 93 % (93/100, 95 % CI 86.3-96.6) on a 2-core
+# AVX2-only AMD EPYC, where the rectangle executed as it is got 61-62 % (docs/results/demo.md,
+# docs/results/grasp-execution.md: the labelled grasps themselves succeed in 92 %).
 goals:
   acc: 0.85
-  sgt: 0.55
+  sgt: 0.90

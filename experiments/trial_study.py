@@ -23,8 +23,8 @@ centre distance of the rectangle metric's reference label (``angle_diff_deg``, `
 label within 30° (predicted length / that label's length). Writes ``DIR/NAME.json`` (every image's outcome under
 every variant), ``DIR/NAME.md`` (the tables: success with counts and Wilson intervals, exact McNemar against
 ``literal`` and against ``planned``, the causes, how the literal failures relate to the metric and to the three
-errors) and ``DIR/NAME.png`` (the literal outcomes by cause against the three errors). docs/results/
-grasp-execution.md is made from these.
+errors) and ``DIR/NAME.svg`` (the literal outcomes by cause against the three errors; SVG, a text file the docs
+can keep). docs/results/grasp-execution.md is made from these.
 """
 
 from __future__ import annotations
@@ -240,7 +240,8 @@ def figure(result: Mapping[str, Any], path: Path) -> None:
     axes[0].legend(fontsize=7)
     fig.suptitle("Literal top-1 trials by cause (the last bin holds everything beyond it)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "effgrasp"}):
+        fig.savefig(path, dpi=90, metadata={"Date": None})  # .svg: text, reproducible byte for byte
     plt.close(fig)
 
 
@@ -267,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     (args.out / f"{name}.json").write_text(json.dumps(result, default=float) + "\n")
     text = markdown(result, name)
     (args.out / f"{name}.md").write_text(text)
-    figure(result, args.out / f"{name}.png")
+    figure(result, args.out / f"{name}.svg")
     print(text)
     return 0
 
