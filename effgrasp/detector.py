@@ -50,7 +50,6 @@ file (`effgrasp.camera.load_camera_file`). Bad input raises `effgrasp.errors.Inp
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -65,7 +64,6 @@ from torch import nn
 from effgrasp.camera import (
     RESCALE_MODES,
     Intrinsics,
-    back_project,
     metric_grasp,
     parse_intrinsics,
     plane_depth,
@@ -75,9 +73,10 @@ from effgrasp.data.sample import MODALITY_CHANNELS, network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.decoding import decode, decode_settings
 from effgrasp.errors import InputError
+from effgrasp.frame_grasps import commanded_grasps, log_grasps_without_depth, per_frame, pixel_grasps
 from effgrasp.frames import as_depth, as_rgb
 from effgrasp.geometry import Grasp
-from effgrasp.gripper import Gripper, plan_grasps
+from effgrasp.gripper import Gripper
 from effgrasp.precision import inference_precision, prepare_net, run_net
 from effgrasp.runtime import (
     FP32_LAYERS,
@@ -273,7 +272,7 @@ class GraspDetector:
         frames = list(calibration)
         if not frames:
             raise InputError("calibration: no frames")
-        cameras = list(intrinsics) if _per_frame(intrinsics, len(frames)) else [intrinsics] * len(frames)
+        cameras = list(intrinsics) if per_frame(intrinsics, len(frames)) else [intrinsics] * len(frames)
         inputs = [self._prepare(rgb, depth, camera, depth_scale, f"calibration frame {i}")[0]
                   for i, ((rgb, depth), camera) in enumerate(zip(frames, cameras, strict=True))]
         return np.stack(inputs), {"source": "frames", "images": len(inputs), "depth_scale": float(depth_scale),
@@ -359,7 +358,7 @@ class GraspDetector:
         depths = list(depths) if depths is not None else [None] * count
         if len(rgbs) != len(depths):
             raise InputError(f"{len(rgbs)} rgb frames but {len(depths)} depth frames")
-        cameras = list(intrinsics) if _per_frame(intrinsics, count) else [intrinsics] * count
+        cameras = list(intrinsics) if per_frame(intrinsics, count) else [intrinsics] * count
         names = list(names) if names is not None else [f"frame {i}" for i in range(count)]
         started = time.perf_counter()
         prepared = [self._prepare(rgbs[i], depths[i], cameras[i], depth_scale, names[i], depth_in_metres)
@@ -407,56 +406,3 @@ class GraspDetector:
                 adds the metric fields and enables ``rescale="auto"``.
         """
         return self.infer_batch([rgb], [depth], k, intrinsics, depth_scale)[0].grasps
-
-
-def commanded_grasps(grasps: Sequence[Grasp], depth: np.ndarray, camera: Intrinsics, gripper: Gripper) -> list[Grasp]:
-    """``grasps`` (input pixels, best first) with their gripper commands planned on ``depth`` (``(H, W)``
-    metres) by `effgrasp.gripper.plan_grasps`, in its order (the decoder's, or with ``gripper.reorder`` the
-    first grasp whose fingers reach their depth first). A grasp without a command (no depth at its centre)
-    keeps ``command`` None."""
-    if not grasps:
-        return list(grasps)
-    rows = np.array([[g.cx, g.cy, g.angle, g.length_px, g.jaw_px, g.score] for g in grasps])
-    order, commands = plan_grasps(rows, depth, camera.fx, camera.fy, gripper)
-    out = []
-    for i in order:
-        command = commands[i]
-        tip = None if command is None else back_project(command.cx, command.cy, command.tip_depth_m, camera)
-        out.append(dataclasses.replace(grasps[i], command=command, tip_position_m=tip))
-    return out
-
-
-def log_grasps_without_depth(grasps: Sequence[Grasp], what: str, radius: int) -> None:
-    """Log (warning) how many of a frame's ``grasps`` got no metric fields for want of a valid depth."""
-    missing = sum(grasp.position_m is None for grasp in grasps)
-    if missing:
-        log.warning("%s: %d of %d grasps have no valid depth within %d px of their centre (holes, or outside "
-                    "the image): position_m is None for them", what, missing, len(grasps), radius)
-
-
-def _per_frame(intrinsics: Any, count: int) -> bool:
-    """True when ``intrinsics`` is a list / tuple of ``count`` cameras rather than one camera (a nested
-    3×3 K list or ``(fx, fy, cx, cy)`` is one camera)."""
-    if not isinstance(intrinsics, (list, tuple)) or len(intrinsics) != count:
-        return False
-    try:
-        shape = np.asarray(intrinsics, dtype=np.float64).shape
-    except (TypeError, ValueError):
-        return True
-    return shape not in ((3, 3), (4,))
-
-
-def pixel_grasps(rows: torch.Tensor, matrix: np.ndarray) -> list[Grasp]:
-    """``(k, 6)`` decoded rows in network pixels → `Grasp`s in input pixels (rows with score ≤ 0 dropped).
-
-    ``matrix`` is the ``(3, 3)`` input → network map of the eval transform (isotropic scale and shift), so
-    the angle is unchanged and lengths divide by the scale.
-    """
-    scale = float(matrix[0, 0])
-    grasps = []
-    for cx, cy, angle, length, jaw, score in rows.tolist():
-        if score <= 0:
-            continue
-        grasps.append(Grasp(cx=float((cx - matrix[0, 2]) / scale), cy=float((cy - matrix[1, 2]) / scale),
-                            angle=float(angle), length_px=length / scale, jaw_px=jaw / scale, score=score))
-    return grasps
