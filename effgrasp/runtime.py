@@ -125,10 +125,21 @@ def cache_root() -> Path:
     return Path(os.environ.get("EFFGRASP_CACHE", Path.home() / ".cache" / "effgrasp"))
 
 
-# Which scenes a calibration set shows (`effgrasp.synth.randomize.Randomization` fields over its defaults,
-# the ranges the shipped checkpoints were trained on): "randomized" those ranges; "tabletop" the same with the
-# table endless (no floor, wall or floor clutter in view: the views of a table-top camera).
-CALIBRATION_VIEWS: dict[str, dict[str, Any]] = {"randomized": {}, "tabletop": {"table_finite": 0.0}}
+# The looks of the scenes the shipped checkpoints were trained on (`effgrasp.synth.randomize.Randomization`
+# before the object families and textured looks of issue 41): random_urdfs meshes only, plain objects, no
+# shadows, exposure or blur, that light. The int8 figures of docs/results/int8.md were calibrated on them; the
+# new looks moved a tiny net's int8 top-1 by 2 of 50 held-out scenes (tests/test_int8.py), so the calibration
+# keeps them until a calibration on the new looks is measured.
+TRAINED_LOOKS: dict[str, Any] = {"tall_box": 0.0, "thin": 0.0, "long_middle": 0.0, "table_neutral": 0.0,
+                                 "background_texture": 0.0, "object_texture": 0.0, "dark_object": 0.0,
+                                 "shiny_object": 0.0, "light_elevation_deg": (35.0, 90.0),
+                                 "light_intensity": (0.4, 0.8), "ambient": (0.4, 0.8), "light_specular": (0.0, 0.0),
+                                 "shadow": 0.0, "exposure": (1.0, 1.0), "blur": 0.0}
+# Which scenes a calibration set shows (`Randomization` fields over its defaults): "randomized" the ranges the
+# shipped checkpoints were trained on; "tabletop" the same with the table endless (no floor, wall or floor
+# clutter in view: the views of a table-top camera).
+CALIBRATION_VIEWS: dict[str, dict[str, Any]] = {"randomized": dict(TRAINED_LOOKS),
+                                                "tabletop": {**TRAINED_LOOKS, "table_finite": 0.0}}
 
 
 def default_calibration(scenes: int | None = None, seed: int | None = None, view: str | None = None) -> dict[str, Any]:
