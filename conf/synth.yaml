@@ -104,7 +104,7 @@ randomization:
   blur: 0.5
   blur_px: [0.3, 1.5]
   rgb_noise: [0.0, 4.0]
-# Parallel-jaw gripper (metres, degrees); see effgrasp.synth.world.Gripper.
+# Parallel-jaw gripper of the scenes and trials (metres, degrees); see effgrasp.synth.scene_gripper.SceneGripper.
 gripper:
   max_opening: 0.085
   finger_thickness: 0.01
