@@ -31,7 +31,7 @@ from effgrasp.metrics import GraspSuccessRate
 from effgrasp.representation import encode_gaussian, encode_rectangle
 
 
-def _times_ms(fn: Callable[[], object], repeats: int) -> np.ndarray:
+def times_ms(fn: Callable[[], object], repeats: int) -> np.ndarray:
     """Wall times of ``fn`` in milliseconds, ``repeats`` calls after one warm-up call."""
     fn()
     times = []
@@ -144,8 +144,8 @@ def measure(repeats: int = 40) -> dict[str, dict]:
 
     err = float(np.abs(polygon_iou(a, b).numpy() - shapely_iou()).max())
     few = max(3, repeats // 4)
-    ours, ours_iqr = _median_iqr(n_pairs / _times_ms(lambda: polygon_iou(a, b), few) * 1e3)
-    ref, _ = _median_iqr(n_pairs / _times_ms(shapely_iou, few) * 1e3)
+    ours, ours_iqr = _median_iqr(n_pairs / times_ms(lambda: polygon_iou(a, b), few) * 1e3)
+    ref, _ = _median_iqr(n_pairs / times_ms(shapely_iou, few) * 1e3)
     figures["polygon_iou"] = _figure(
         ours, "pairs/s", ours_iqr, "faster than shapely", f"shapely (max |err| {err:.1e})", ref, True
     )
@@ -158,8 +158,8 @@ def measure(repeats: int = 40) -> dict[str, dict]:
             - _reference_encode(polygons.double().numpy(), (300, 300))
         ).max()
     )
-    enc, enc_iqr = _median_iqr(_times_ms(lambda: encode_gaussian(polygons, (300, 300)), repeats))
-    ref, _ = _median_iqr(_times_ms(lambda: _reference_encode(polygons.double().numpy(), (300, 300)), few))
+    enc, enc_iqr = _median_iqr(times_ms(lambda: encode_gaussian(polygons, (300, 300)), repeats))
+    ref, _ = _median_iqr(times_ms(lambda: _reference_encode(polygons.double().numpy(), (300, 300)), few))
     figures["encode_gaussian"] = _figure(
         enc,
         "ms",
@@ -169,7 +169,7 @@ def measure(repeats: int = 40) -> dict[str, dict]:
         ref,
         False,
     )
-    rect, rect_iqr = _median_iqr(_times_ms(lambda: encode_rectangle(polygons, (300, 300)), repeats))
+    rect, rect_iqr = _median_iqr(times_ms(lambda: encode_rectangle(polygons, (300, 300)), repeats))
     figures["encode_rectangle"] = _figure(rect, "ms", rect_iqr, "", "none", None, False)
 
     # decoder: batch of 8 maps at 300x300 (targets of 100 grasps, plus noise so there are many peaks)
@@ -184,8 +184,8 @@ def measure(repeats: int = 40) -> dict[str, dict]:
         np.array_equal(decode(batch, k=5)[i, :, :2].numpy().astype(int), r)
         for i, r in enumerate(_reference_decode(q_np))
     )
-    dec, dec_iqr = _median_iqr(_times_ms(lambda: decode(batch, k=5), repeats), 1 / 8)
-    ref, _ = _median_iqr(_times_ms(lambda: _reference_decode(q_np), few), 1 / 8)
+    dec, dec_iqr = _median_iqr(times_ms(lambda: decode(batch, k=5), repeats), 1 / 8)
+    ref, _ = _median_iqr(times_ms(lambda: _reference_decode(q_np), few), 1 / 8)
     figures["decode"] = _figure(
         dec,
         "ms/image",
@@ -195,7 +195,7 @@ def measure(repeats: int = 40) -> dict[str, dict]:
         ref,
         False,
     )
-    raw, raw_iqr = _median_iqr(_times_ms(lambda: decode(batch, k=5, smooth_sigma=0.0), repeats), 1 / 8)
+    raw, raw_iqr = _median_iqr(times_ms(lambda: decode(batch, k=5, smooth_sigma=0.0), repeats), 1 / 8)
     figures["decode_unsmoothed"] = _figure(raw, "ms/image", raw_iqr, "", "none", None, False)
 
     # metric: batch of 8 images, k = 5 predictions, 30 ground-truth polygons each
@@ -207,10 +207,10 @@ def measure(repeats: int = 40) -> dict[str, dict]:
     def metric_update() -> None:
         metric.update(pred, gt)
 
-    upd, upd_iqr = _median_iqr(_times_ms(metric_update, repeats), 1 / 8)
+    upd, upd_iqr = _median_iqr(times_ms(metric_update, repeats), 1 / 8)
     pred_np, gt_np = pred.double().numpy(), [g.double().numpy() for g in gt]
     ref, _ = _median_iqr(
-        _times_ms(lambda: [_reference_success(p, g) for p, g in zip(pred_np, gt_np, strict=True)], repeats),
+        times_ms(lambda: [_reference_success(p, g) for p, g in zip(pred_np, gt_np, strict=True)], repeats),
         1 / 8,
     )
     figures["metric_update"] = _figure(

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 import numpy as np
+from bench_core import times_ms
 
 from effgrasp.gripper import Gripper, metres_per_pixel, plan_grasps
 
@@ -41,16 +41,6 @@ def frame(seed: int = 0, k: int = 10) -> tuple[np.ndarray, np.ndarray]:
     return depth.astype(np.float32), grasps
 
 
-def _times_ms(fn, repeats: int) -> np.ndarray:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1000.0)
-    return np.asarray(times)
-
-
 def measure(repeats: int = 200) -> dict[str, dict]:
     """The planner's median time per frame against the reference's (see the module doc)."""
     from reference_gripper import reference_command
@@ -58,8 +48,8 @@ def measure(repeats: int = 200) -> dict[str, dict]:
     depth, grasps = frame()
     gripper = Gripper()
     widest = max(metres_per_pixel(a, 0.6, FX, FX)[0] for a in grasps[:, 2])
-    ours = _times_ms(lambda: plan_grasps(grasps, depth, FX, FX, gripper), repeats)
-    reference = _times_ms(lambda: [reference_command(g, depth, FX, FX, gripper, widest) for g in grasps],
+    ours = times_ms(lambda: plan_grasps(grasps, depth, FX, FX, gripper), repeats)
+    reference = times_ms(lambda: [reference_command(g, depth, FX, FX, gripper, widest) for g in grasps],
                           max(repeats // 20, 3))
     q1, q2, q3 = np.percentile(ours, [25, 50, 75])
     value, ref = float(q2), float(np.median(reference))
