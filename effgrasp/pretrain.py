@@ -20,7 +20,8 @@
    moves independently of real images): every epoch's checkpoint is kept, each is scored with ``effgrasp-eval
    split=all`` on the labelled views of ``DIR`` (``data=--select-data``, each depth file of ``--select-depths``,
    fp32), and the one with the most right top-1 grasps over them is the choice (ties: the later epoch) — of the
-   first run (the anneal's start) and of the anneal (the file).  ``<run>/real_selection.json`` records every
+   first run (the anneal's start) and of the anneal (the file, unless its start has more right on the views:
+   then the start is, and the anneal is only a record).  ``<run>/real_selection.json`` records every
    checkpoint's counts; the card names the set, so that its figures on those views are no longer zero-shot.
 3. Writes ``<out>/<model>-<modality>.ckpt`` (the selected checkpoint's ``net.*`` weights as ``--weights-dtype``
    plus the run description: what `effgrasp.config.load_checkpoint`, ``effgrasp-eval`` / ``effgrasp-predict
@@ -151,12 +152,17 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
         if args.select_root:
             select_on_views(run_dir, args)
         if args.anneal_min > 0:  # a second, low-learning-rate run from the first one's selected checkpoint
+            first = (run_dir, overrides)
             start = selected_checkpoint(run_dir)
             run_dir = run_dir.with_name(f"{run_dir.name}-anneal")
             overrides = anneal_overrides(args, modality, run_dir, start)
             train_or_reuse(run_dir, overrides)
             if args.select_root:
                 select_on_views(run_dir, args)
+                if views_right(first[0]) > views_right(run_dir):  # the anneal lost on the views: its start is the file
+                    log.info("%s: its start %s has more right on the views (%d against %d): the file is the start",
+                             run_dir.name, start.name, views_right(first[0]), views_right(run_dir))
+                    run_dir, overrides = first
         runs.append(finished_run(args, modality, run_dir, out, command, overrides))
     write_card_block(out / "README.md", model_card(args, runs, generation_s, command, ranges))
     write_json(Path(args.runs_dir) / "pretrain.json", {"runs": runs, "generation_s": generation_s})
@@ -206,6 +212,13 @@ def selected_checkpoint(run_dir: Path) -> Path:
 
 
 REAL_SELECTION = "real_selection.json"  # in a run folder chosen on real views: every checkpoint's counts
+
+
+def views_right(run_dir: Path) -> int:
+    """The right top-1 grasps on the selection views, pooled over their depth files, of the checkpoint that
+    ``run_dir`` chose on them (its ``REAL_SELECTION`` record)."""
+    record = json.loads((run_dir / REAL_SELECTION).read_text())
+    return next(row["pooled"][0] for row in record["checkpoints"] if row["path"] == record["chosen"])
 
 
 def selection_overrides(args: argparse.Namespace, depth: str) -> list[str]:

@@ -84,7 +84,8 @@ def selection_lines(runs: list[dict[str, Any]]) -> list[str]:
         views = real["views"]
         counts = ", ".join(f"epoch {row['epoch']} {row['pooled'][0]}/{row['pooled'][1]}" for row in real["checkpoints"])
         chosen = next(row for row in real["checkpoints"] if row["path"] == real["chosen"])
-        lines.append(f"- `{run['file']}` was chosen on **real views**, not on val: `data={views['data']}` at "
+        lines.append(f"- `{run['file']}` (run `{Path(run['run_dir']).name}`) was chosen on **real views**, not on val: "
+                     f"`data={views['data']}` at "
                      f"`{views['root']}`, depth files {', '.join(views['depths'])}, top-1 right summed over them: "
                      f"{counts}; chosen epoch {chosen['epoch']} ({chosen['pooled'][0]}/{chosen['pooled'][1]}). Its "
                      "figures on those views are selection figures, not zero-shot ones; the val / test columns "
@@ -108,8 +109,10 @@ def model_card(args: argparse.Namespace, runs: list[dict[str, Any]], generation_
                     f"{percent(metrics.get('test', {}).get('acc_topk'))} |")
     n = runs[0]["metrics"]["n"] if runs else {}
     anneal = (f", then {args.anneal_min:g} min at learning rate {args.anneal_lr:g} from the selected checkpoint "
-              f"(a second run, `<model>-<modality>-anneal`, whose own {'real-view' if args.select_root else 'val'} choice is "
-              "the file)" if args.anneal_min > 0 else "")
+              + ("(a second run, `<model>-<modality>-anneal`, whose own real-view choice is the file unless its start "
+                 "has more right on the views; the lines below name the run the file came from)" if args.select_root else
+                 "(a second run, `<model>-<modality>-anneal`, whose own val choice is the file)")
+              if args.anneal_min > 0 else "")
     chosen_on = "**real views** (below)" if args.select_root else "**val**"
     selected = selection_lines(runs)
     used = ("no real image was trained on; labelled real views chose the checkpoints (below)" if args.select_root

@@ -222,10 +222,10 @@ def test_real_view_selection_keeps_every_epoch_and_chooses_the_most_right_the_la
         pretrain.check_selection(pretrain.parse(["--select-root", str(tmp_path / "none")]))
 
 
-def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_anneals(tmp_path: Path) -> None:
+def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_better_on_them(tmp_path: Path) -> None:
     """``--select-root``: both runs keep every epoch, each is chosen on the views (here generated scenes read
     with both depth files), the anneal starts from the first run's choice, the file holds the anneal's choice
-    and the card says it was chosen on views, not on val."""
+    (its start's where that has more right on the views) and the card says it was chosen on views, not on val."""
     from effgrasp.synth.generate import generate_scenes
 
     views = generate_scenes(tmp_path / "views", 3, res=64, seed=11, objects="test", randomize=True, progress=False)
@@ -242,12 +242,59 @@ def test_pretraining_chosen_on_views_anneals_from_that_choice_and_ships_the_anne
     assert "callbacks.model_checkpoint.save_top_k=-1" in json.loads((first / pretrain.RUN_RECORD).read_text())["overrides"]
     assert f"init_from={records[0]['chosen']}" in json.loads((anneal / "metrics.json").read_text())["overrides"]
     written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
-    chosen = torch.load(records[1]["chosen"], map_location="cpu", weights_only=True)["state_dict"]
+    shipped = 0 if pretrain.views_right(first) > pretrain.views_right(anneal) else 1  # the start only if it has more
+    chosen = torch.load(records[shipped]["chosen"], map_location="cpu", weights_only=True)["state_dict"]
     for key, value in written["state_dict"].items():
         assert torch.equal(value, chosen[key].to(value.dtype)), key
-    assert written["pretrain"]["real_selection"] == records[1] == runs[0]["real_selection"]
+    assert written["pretrain"]["real_selection"] == records[shipped] == runs[0]["real_selection"]
     card = (tmp_path / "w" / "README.md").read_text()
     assert "checkpoint chosen on **real views**" in card and "was chosen on **real views**, not on val" in card
     assert "whose own real-view choice is the file" in card
     assert "no real image was used" not in card and "no real image was trained on" in card
     assert "val top-1 of the val choice" in card and "zero-shot on Cornell / Jacquard" not in card
+
+
+def test_an_anneal_that_scores_fewer_right_on_the_views_than_its_start_ships_the_start(tmp_path: Path,
+                                                                                     monkeypatch) -> None:
+    """``--select-root`` with ``--anneal-min``: the file is the anneal's real-view choice unless the first run's
+    choice (the anneal's start) has more right on the same views; then the start is the file and the card
+    names its run (seen: 29 of 46 right for the start, 23 for the anneal's best, and the anneal's was shipped).
+    Training and scoring are replaced: each run writes two epoch checkpoints whose only weight is its identity,
+    and the views' counts are fixed per checkpoint."""
+    import effgrasp.eval
+
+    right = {("effgrasp_lite-d", 0): 2, ("effgrasp_lite-d", 1): 5, ("effgrasp_lite-d-anneal", 0): 3,
+             ("effgrasp_lite-d-anneal", 1): 1}
+
+    def fake_train(run_dir: Path, overrides: list[str]) -> None:
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        for epoch in range(2):
+            identity = float(list(right).index((run_dir.name, epoch)))
+            torch.save({"state_dict": {"net.identity": torch.tensor([identity])}, "effgrasp": {}, "epoch": epoch,
+                        "global_step": 10 * (epoch + 1)},
+                       run_dir / "checkpoints" / f"epoch{epoch:03d}-val_acc0.5000.ckpt")
+        metrics = {"params": 1, "seconds": 60.0, "val": {"acc": 0.5}, "test": {"acc": 0.4, "acc_topk": 0.5},
+                   "n": {"train": 5, "val": 1, "test": 2}, "overrides": overrides}
+        (run_dir / "metrics.json").write_text(json.dumps(metrics))
+
+    def fixed(checkpoint: Path, overrides: list[str], out: Path, precision: str = "32-true") -> dict:
+        checkpoint = Path(checkpoint)
+        return {"n": 4, "correct": right[checkpoint.parent.parent.name, int(checkpoint.name[5:8])]}
+
+    monkeypatch.setattr(pretrain, "train_or_reuse", fake_train)
+    monkeypatch.setattr(effgrasp.eval, "evaluate_all", fixed)
+    (tmp_path / "views").mkdir()
+    argv = tiny_argv(tmp_path, "--anneal-min", "1", "--select-root", str(tmp_path / "views"), "--select-data", "jacquard")
+    runs = pretrain.pretrain(pretrain.parse(argv), "test")
+    first, anneal = tmp_path / "runs" / "effgrasp_lite-d", tmp_path / "runs" / "effgrasp_lite-d-anneal"
+    assert (pretrain.views_right(first), pretrain.views_right(anneal)) == (10, 6)  # 5 + 5 against 3 + 3
+    written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
+    assert written["state_dict"]["net.identity"].item() == 1.0  # the first run's epoch 1, not the anneal's epoch 0
+    assert runs[0]["run_dir"] == str(first) and written["pretrain"]["real_selection"]["chosen"].startswith(str(first))
+    assert "(run `effgrasp_lite-d`) was chosen on **real views**" in (tmp_path / "w" / "README.md").read_text()
+    right[("effgrasp_lite-d-anneal", 1)] = 5  # now a tie (10 against 10): the anneal's choice is the file again
+    for run in (first, anneal):
+        (run / pretrain.REAL_SELECTION).unlink()
+    pretrain.pretrain(pretrain.parse(argv), "test")
+    written = torch.load(tmp_path / "w" / "effgrasp_lite-d.ckpt", map_location="cpu", weights_only=True)
+    assert written["state_dict"]["net.identity"].item() == 3.0  # the anneal's epoch 1
