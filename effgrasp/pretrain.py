@@ -159,9 +159,10 @@ def pretrain(args: argparse.Namespace, command: str) -> list[dict[str, Any]]:
             train_or_reuse(run_dir, overrides)
             if args.select_root:
                 select_on_views(run_dir, args)
-                if views_right(first[0]) > views_right(run_dir):  # the anneal lost on the views: its start is the file
+                kept, annealed = views_right(first[0]), views_right(run_dir)
+                if kept > annealed:  # the anneal lost on the views: its start is the file
                     log.info("%s: its start %s has more right on the views (%d against %d): the file is the start",
-                             run_dir.name, start.name, views_right(first[0]), views_right(run_dir))
+                             run_dir.name, start.name, kept, annealed)
                     run_dir, overrides = first
         runs.append(finished_run(args, modality, run_dir, out, command, overrides))
     write_card_block(out / "README.md", model_card(args, runs, generation_s, command, ranges))
