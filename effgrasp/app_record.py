@@ -6,7 +6,7 @@ q / angle / width maps, and the grasp records, as one plain-JSON record the page
   ``yaw_deg``, ``opening_m``, ``jaw_m``, ``approach`` and the gripper ``command`` with ``tip_position_m``);
   the page prints them, it computes nothing.
 - Pictures (`frame_pictures`): `effgrasp.viz.draw_grasps` on the RGB image and on the depth image shown as
-  `effgrasp-predict` shows a depth-only frame (`depth_picture`: viridis over the valid range, holes at the
+  `effgrasp-predict` shows a depth-only frame (`effgrasp.viz.depth_picture`: viridis over the valid range, holes at the
   median), as JPEG data URIs.
 - Maps (`map_pictures`): the three panels of `effgrasp.viz.save_maps` (`effgrasp.viz.map_panels`: q, angle in
   degrees, opening in pixels, in network pixels of the crop) with its colour maps and ranges
@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from matplotlib import colormaps
 
-from effgrasp.viz import PANEL_CMAPS, PANEL_TITLES, draw_grasps, map_panels, panel_limits
+from effgrasp.viz import PANEL_CMAPS, PANEL_TITLES, depth_picture, draw_grasps, map_panels, panel_limits
 
 MAP_NAMES = ("q", "angle", "width")  # the keys of `map_pictures`, in `effgrasp.viz.PANEL_TITLES`' order
 # The page's pictures are JPEGs: 640 x 480 in under 1 ms where a PNG takes 6-15 ms (opencv, any zlib level, on a
@@ -39,14 +39,6 @@ def jpeg_data_uri(bgr: np.ndarray) -> str:
     if not ok:  # pragma: no cover - cv2 encodes any uint8 image
         raise RuntimeError("JPEG encoding failed")
     return "data:image/jpeg;base64," + base64.b64encode(encoded.tobytes()).decode("ascii")
-
-
-def depth_picture(depth: np.ndarray) -> np.ndarray:
-    """``(H, W)`` depth (metres, holes NaN) as ``(H, W, 3)`` uint8 RGB: viridis from the nearest to the farthest
-    valid depth, holes at the median (what `effgrasp.predict_files.write_outputs` draws a depth-only frame on)."""
-    filled = np.nan_to_num(depth, nan=float(np.nanmedian(depth)))
-    scaled = cv2.normalize(filled, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    return cv2.applyColorMap(scaled, cv2.COLORMAP_VIRIDIS)[..., ::-1]
 
 
 def frame_pictures(rgb: np.ndarray | None, depth: np.ndarray | None, records: Sequence[Mapping[str, Any]]

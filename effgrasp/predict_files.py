@@ -34,7 +34,7 @@ from effgrasp.frames import as_depth, as_rgb, check_depth_scale
 from effgrasp.gripper import Gripper
 from effgrasp.pairing import pair_inputs
 from effgrasp.runtime import default_calibration, file_sha256
-from effgrasp.viz import draw_grasps, save_maps
+from effgrasp.viz import depth_picture, draw_grasps, save_maps
 
 RESULT_FORMAT = "effgrasp-grasps/1"  # the per-image JSON: {"format", "checkpoint", "settings", "grasps"}
 
@@ -175,9 +175,7 @@ def write_outputs(out: Path, stem: str, detection: Detection, rgb: np.ndarray | 
         if rgb is not None:
             shown = rgb
         else:
-            filled = np.nan_to_num(depth, nan=float(np.nanmedian(depth)))
-            shown = cv2.applyColorMap(cv2.normalize(filled, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8),
-                                      cv2.COLORMAP_VIRIDIS)[..., ::-1]
+            shown = depth_picture(depth)
         cv2.imwrite(str(out / f"{stem}_grasps.png"), draw_grasps(np.ascontiguousarray(shown), records))
         save_maps(out / f"{stem}_maps.png", detection.maps, max_width_px)
     path = out / f"{stem}_grasps.json"

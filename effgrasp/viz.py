@@ -350,3 +350,11 @@ def figure_gallery(entries: Sequence[Mapping[str, Any]], per_row: int = 2) -> Fi
         right.set_ylim(shape[0] - 0.5, -0.5)
         right.set_title(f"q (max {float(q.max()):.2f}), {len(truth)} GT", fontsize=8)
     return fig
+
+
+def depth_picture(depth: np.ndarray) -> np.ndarray:
+    """``(H, W)`` depth (metres, holes NaN) as ``(H, W, 3)`` uint8 RGB: viridis from the nearest to the farthest
+    valid depth, holes at the median (what `effgrasp-predict` and `effgrasp-app` draw a depth-only frame's grasps on)."""
+    filled = np.nan_to_num(depth, nan=float(np.nanmedian(depth)))
+    scaled = cv2.normalize(filled, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return cv2.applyColorMap(scaled, cv2.COLORMAP_VIRIDIS)[..., ::-1]
