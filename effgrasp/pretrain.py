@@ -317,9 +317,12 @@ def select_on_views(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
 def anneal_overrides(args: argparse.Namespace, modality: str, run_dir: Path, start: Path) -> list[str]:
     """The overrides of the anneal run: the same data and model as the first run, ``--anneal-min`` minutes at
     ``--anneal-lr`` from the first run's selected checkpoint ``start`` (``init_from``: weights only, a fresh
-    optimiser), seed + 1 (another order of the same scenes)."""
-    return [*train_overrides(args, modality, run_dir, budget_min=args.anneal_min, seed=args.seed + 1),
-            f"init_from={start}", f"module.optimizer.lr={args.anneal_lr}"]
+    optimiser), seed + 1 (another order of the same scenes). A ``--train-override init_from=...`` (the first run's
+    start, e.g. the depth file) and its ``init_input`` are not passed on: the anneal starts from ``start``, whose
+    input layer is already the run's."""
+    first = train_overrides(args, modality, run_dir, budget_min=args.anneal_min, seed=args.seed + 1)
+    kept = [o for o in first if not o.lstrip("+").startswith(("init_from=", "init_input="))]
+    return [*kept, f"init_from={start}", f"module.optimizer.lr={args.anneal_lr}"]
 
 
 def finished_run(args: argparse.Namespace, modality: str, run_dir: Path, out: Path, command: str,

@@ -106,6 +106,21 @@ def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path
         assert torch.equal(value, chosen[key].to(value.dtype)), key
 
 
+def test_an_anneal_starts_from_its_first_run_not_from_that_runs_own_start(tmp_path: Path) -> None:
+    """``--train-override init_from=FILE init_input=adapt`` starts the first run from FILE; the anneal's overrides
+    name its start once (a second ``init_from`` would be ambiguous) and keep every other extra override."""
+    argv = ["--train-override", "init_from=weights/effgrasp_lite-d.ckpt", "--train-override", "init_input=adapt",
+            "--train-override", "data.cache_max_gb=2", "--anneal-min", "5", "--anneal-lr", "0.0002"]
+    args = pretrain.parse(argv)
+    first = pretrain.train_overrides(args, "rgbd", tmp_path / "run")
+    assert "init_from=weights/effgrasp_lite-d.ckpt" in first and "init_input=adapt" in first
+    start = tmp_path / "run" / "epoch003.ckpt"
+    anneal = pretrain.anneal_overrides(args, "rgbd", tmp_path / "anneal", start)
+    assert [o for o in anneal if o.startswith("init_from=")] == [f"init_from={start}"]
+    assert not any(o.startswith("init_input=") for o in anneal)
+    assert "data.cache_max_gb=2" in anneal and "module.optimizer.lr=0.0002" in anneal
+
+
 def test_mixed_shape_scenes_are_recorded_in_their_manifests(tmp_path: Path) -> None:
     pretrain.pretrain(pretrain.parse(tiny_argv(tmp_path, "--shape", "mixed")), "test")
     for part, family in (("train", "train"), ("test", "test")):
