@@ -29,9 +29,10 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # The whole suite in one pytest process; its last line holds the totals. (It ran in four processes while an
-# OpenVINO bug killed one process after about 770 tests: docs/install.md.)
+# OpenVINO bug killed one process after about 770 tests: docs/install.md.) The 25 slowest tests are listed
+# above that line, so a CI log says where the minutes went.
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" -q tests
+	$(PY) -m pytest -m "not slow" -q --durations=25 tests
 
 # The tests marked slow too (demo-sized fp32 vs bf16 runs: tens of minutes on a CPU without bf16 units).
 test-full: $(STAMP)

@@ -65,6 +65,7 @@ def train_overrides(args: argparse.Namespace, modality: str, run_dir: Path, budg
         "data=synthetic", f"data.root={Path(args.data_dir) / 'train'}", f"data.test_root={Path(args.data_dir) / 'test'}",
         "data.dataset.depth=stereo", f"data.modality={modality}", f"data.output_size={args.output_size}",
         f"data.batch_size={args.batch_size}", f"model={args.model}", f"trainer.max_epochs={args.max_epochs}",
+        *([f"++trainer.limit_train_batches={args.epoch_steps}"] if args.epoch_steps else []),
         f"++trainer.max_time={trainer_max_time(budget_min)}",
         f"seed={seed}", f"paths.output_dir={run_dir}", f"data.depth_norm={args.depth_norm}",
         *(["callbacks.model_checkpoint.save_top_k=-1"] if args.select_root else []), *args.train_override,
@@ -103,6 +104,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--output-size", type=int, default=224, help="network input side (pixels)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--max-epochs", type=int, default=1000, help="epoch cap (the time budget usually ends first)")
+    parser.add_argument("--epoch-steps", type=int, default=None,
+                        help="cut each epoch at this many batches (trainer.limit_train_batches; each epoch draws "
+                             "another shuffled part of the scenes): with more scenes than a run's budget shows, so "
+                             "that its epochs end, validate and leave checkpoints to choose from (None: whole epochs)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--depth-norm", default="table", choices=["mean", "table", "table_bg"],
                         help="the depth input's normalisation (data.depth_norm; table: view-robust, the shipped file's)")

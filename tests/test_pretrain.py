@@ -88,9 +88,13 @@ def test_tiny_pretraining_writes_then_reuses_its_run_and_refuses_other_settings(
 
 
 def test_anneal_run_starts_from_the_selected_checkpoint_at_its_own_rate(tmp_path: Path) -> None:
-    argv = tiny_argv(tmp_path, "--anneal-min", "1", "--anneal-lr", "0.0005")
+    argv = tiny_argv(tmp_path, "--anneal-min", "1", "--anneal-lr", "0.0005", "--epoch-steps", "2")
     runs = pretrain.pretrain(pretrain.parse(argv), "test")
     first = json.loads((tmp_path / "runs" / "effgrasp_lite-d" / "metrics.json").read_text())
+    for checkpoint in (first["checkpoint"], json.loads((tmp_path / "runs" / "effgrasp_lite-d-anneal" /
+                                                        "metrics.json").read_text())["checkpoint"]):
+        # --epoch-steps 2: the one epoch of each run ends after 2 of its 3 batches (5 train scenes, 2 a batch)
+        assert torch.load(checkpoint, map_location="cpu", weights_only=False)["global_step"] == 2
     anneal_dir = tmp_path / "runs" / "effgrasp_lite-d-anneal"
     anneal = json.loads((anneal_dir / "metrics.json").read_text())
     assert f"init_from={first['checkpoint']}" in anneal["overrides"]
@@ -119,6 +123,17 @@ def test_an_anneal_starts_from_its_first_run_not_from_that_runs_own_start(tmp_pa
     assert [o for o in anneal if o.startswith("init_from=")] == [f"init_from={start}"]
     assert not any(o.startswith("init_input=") for o in anneal)
     assert "data.cache_max_gb=2" in anneal and "module.optimizer.lr=0.0002" in anneal
+
+
+def test_epoch_steps_cut_the_epochs_of_both_runs(tmp_path: Path) -> None:
+    """``--epoch-steps N``: both the first run and its anneal end an epoch (validate, keep a checkpoint) every N
+    batches; without it no epoch is cut."""
+    args = pretrain.parse(["--epoch-steps", "213", "--anneal-min", "20"])
+    first = pretrain.train_overrides(args, "rgbd", tmp_path / "run")
+    anneal = pretrain.anneal_overrides(args, "rgbd", tmp_path / "anneal", tmp_path / "run" / "epoch000.ckpt")
+    assert "++trainer.limit_train_batches=213" in first and "++trainer.limit_train_batches=213" in anneal
+    plain = pretrain.train_overrides(pretrain.parse([]), "rgbd", tmp_path / "run")
+    assert not any("limit_train_batches" in override for override in plain)
 
 
 def test_mixed_shape_scenes_are_recorded_in_their_manifests(tmp_path: Path) -> None:
