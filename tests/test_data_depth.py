@@ -1,12 +1,14 @@
 """Depth-map operations (effgrasp/data/depth.py): noise only where depth is valid, hole filling (whole map
-and hole by hole), resampling a frame with holes from its valid pixels, and the ggcnn inpainting."""
+and hole by hole), resampling a frame with holes from its valid pixels, the ggcnn inpainting, and the seeded
+training holes (``punch_holes``)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from effgrasp.data.depth import add_depth_noise, fill_holes, inpaint_depth, resample_depth
+from effgrasp.data.depth import add_depth_noise, fill_holes, inpaint_depth, punch_holes, resample_depth
 from effgrasp.data.transforms import SampleTransform
 
 
@@ -76,3 +78,38 @@ def test_inpaint_fills_holes_of_a_smooth_ramp() -> None:
     keep = np.isfinite(holed) & (holed > 0)
     np.testing.assert_allclose(filled[keep], ramp[keep], rtol=1e-5)
     np.testing.assert_allclose(filled[~keep], ramp[~keep], atol=0.01)
+
+def _bump_plane() -> np.ndarray:
+    """A 0.7 m plane with a 5 cm Gaussian bump, made at 480 x 640 and resized to (300, 300) float32 metres."""
+    yy, xx = np.mgrid[:480, :640]
+    depth = (0.7 - 0.05 * np.exp(-((xx - 320) ** 2 + (yy - 240) ** 2) / 5000.0)).astype(np.float32)
+    return cv2.resize(depth, (300, 300))
+
+
+def test_windowed_hole_filling_matches_inpainting_the_whole_map() -> None:
+    depth = _bump_plane()
+    depth[40:48, 60:66] = 0.0
+    depth[200:203, 100:108] = np.nan
+    depth[0:5, 295:300] = 0.0  # at the border
+    np.testing.assert_allclose(fill_holes(depth), inpaint_depth(depth), atol=1e-4)
+    assert np.isfinite(fill_holes(depth)).all()
+
+
+def test_punched_holes_are_seeded_rectangles_and_their_boxes_fill_as_the_search_does() -> None:
+    depth = _bump_plane()
+    punched_any = 0
+    for seed in range(12):
+        holed, boxes = punch_holes(depth, max_holes=4, max_size=8, seed=seed)
+        again, boxes_again = punch_holes(depth, max_holes=4, max_size=8, seed=seed)
+        assert np.array_equal(holed, again) and np.array_equal(boxes, boxes_again)
+        zeros = holed == 0
+        drawn = np.zeros_like(zeros)
+        for x0, y0, x1, y1 in boxes:
+            assert 2 <= x1 - x0 <= 8 and 2 <= y1 - y0 <= 8 and x0 >= 0 and y0 >= 0 and x1 <= 300 and y1 <= 300
+            drawn[y0:y1, x0:x1] = True
+        assert np.array_equal(zeros, drawn) and len(boxes) <= 4  # holes exactly on the boxes, depth untouched
+        assert np.array_equal(holed[~drawn], depth[~drawn])
+        np.testing.assert_array_equal(fill_holes(holed, boxes=boxes), fill_holes(holed))
+        punched_any += bool(len(boxes))
+    assert 3 <= punched_any <= 9  # probability ½
+    assert not len(punch_holes(depth, max_holes=0, max_size=8, seed=0)[1])

@@ -14,9 +14,7 @@ import torch
 
 from effgrasp.data.cornell import CornellDataset
 from effgrasp.data.datamodule import GraspDataModule
-from effgrasp.data.depth import fill_holes, inpaint_depth, punch_holes
 from effgrasp.data.jacquard import JacquardDataset
-from effgrasp.data.sample import network_input
 from effgrasp.data.transforms import SampleTransform
 from effgrasp.data.warp import apply_matrix, crop_resize_matrix
 from effgrasp.decoding import decode
@@ -435,16 +433,6 @@ def test_depth_is_warped_like_rgb_without_clipping_or_border_values(modality: st
         assert np.abs(warped.depth - reference).max() < 0.01
 
 
-def test_windowed_hole_filling_matches_inpainting_the_whole_map() -> None:
-    _, depth, _ = _scene()
-    depth = cv2.resize(depth, (300, 300))
-    depth[40:48, 60:66] = 0.0
-    depth[200:203, 100:108] = np.nan
-    depth[0:5, 295:300] = 0.0  # at the border
-    np.testing.assert_allclose(fill_holes(depth), inpaint_depth(depth), atol=1e-4)
-    assert np.isfinite(fill_holes(depth)).all()
-
-
 def test_gt_center_crop_under_augmentation_still_centres_the_labels() -> None:
     """Legacy crop + augmentation: with the random part switched off the labels' mean centre lands on the
     output centre (to the ½ px the canvas is rounded to), and the image agrees with the eval warp."""
@@ -458,38 +446,3 @@ def test_gt_center_crop_under_augmentation_still_centres_the_labels() -> None:
         augmented.polygons.mean(axis=(0, 1)), plain.polygons.mean(axis=(0, 1)), atol=0.5
     )
     assert (augmented.mask != plain.mask).mean() < 0.01
-
-
-def test_punched_holes_are_seeded_rectangles_and_their_boxes_fill_as_the_search_does() -> None:
-    _, depth, _ = _scene()
-    depth = cv2.resize(depth, (300, 300))
-    punched_any = 0
-    for seed in range(12):
-        holed, boxes = punch_holes(depth, max_holes=4, max_size=8, seed=seed)
-        again, boxes_again = punch_holes(depth, max_holes=4, max_size=8, seed=seed)
-        assert np.array_equal(holed, again) and np.array_equal(boxes, boxes_again)
-        zeros = holed == 0
-        drawn = np.zeros_like(zeros)
-        for x0, y0, x1, y1 in boxes:
-            assert 2 <= x1 - x0 <= 8 and 2 <= y1 - y0 <= 8 and x0 >= 0 and y0 >= 0 and x1 <= 300 and y1 <= 300
-            drawn[y0:y1, x0:x1] = True
-        assert np.array_equal(zeros, drawn) and len(boxes) <= 4  # holes exactly on the boxes, depth untouched
-        assert np.array_equal(holed[~drawn], depth[~drawn])
-        np.testing.assert_array_equal(fill_holes(holed, boxes=boxes), fill_holes(holed))
-        punched_any += bool(len(boxes))
-    assert 3 <= punched_any <= 9  # probability ½
-    assert not len(punch_holes(depth, max_holes=0, max_size=8, seed=0)[1])
-
-
-def test_network_input_matches_blob_from_image_and_the_depth_formula() -> None:
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 256, (300, 300, 3), dtype=np.uint8)
-    depth = (0.8 + 0.5 * rng.random((300, 300))).astype(np.float32)
-    image = network_input(rgb, depth, "rgbd")
-    assert image.shape == (4, 300, 300) and image.dtype == np.float32 and image.flags.c_contiguous
-    mean = rgb.mean()
-    reference_rgb = cv2.dnn.blobFromImage(rgb, 1 / 255, mean=(mean,) * 3)[0]
-    np.testing.assert_allclose(image[1:], reference_rgb, atol=1e-5)
-    np.testing.assert_allclose(image[0], np.clip(depth - depth.mean(), -1, 1), atol=1e-6)
-    np.testing.assert_array_equal(network_input(rgb, None, "rgb"), image[1:])
-    np.testing.assert_array_equal(network_input(None, depth, "d"), image[:1])

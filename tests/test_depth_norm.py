@@ -1,5 +1,6 @@
-"""The depth channel's normalisation (``effgrasp.data.depth_norm``), checked on analytic scenes: a table plane
-seen through a pinhole camera at any tilt, built by intersecting each pixel's ray with the plane in 3-D."""
+"""The network input (blobFromImage colour, the depth formula) and the depth channel's normalisation
+(``effgrasp.data.depth_norm``), checked on analytic scenes: a table plane seen through a pinhole camera at any
+tilt, built by intersecting each pixel's ray with the plane in 3-D."""
 
 from __future__ import annotations
 
@@ -276,3 +277,17 @@ def test_a_tabletop_object_cut_by_the_image_border_is_kept() -> None:
         np.testing.assert_allclose(table_relative(depth, background=True), table_relative(depth), atol=1e-3)
         np.testing.assert_allclose(normalise_depth(depth, depth_norm="table_bg"),
                                    normalise_depth(depth, depth_norm="table"), atol=1e-3)
+
+
+def test_network_input_matches_blob_from_image_and_the_depth_formula() -> None:
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (300, 300, 3), dtype=np.uint8)
+    depth = (0.8 + 0.5 * rng.random((300, 300))).astype(np.float32)
+    image = network_input(rgb, depth, "rgbd")
+    assert image.shape == (4, 300, 300) and image.dtype == np.float32 and image.flags.c_contiguous
+    mean = rgb.mean()
+    reference_rgb = cv2.dnn.blobFromImage(rgb, 1 / 255, mean=(mean,) * 3)[0]
+    np.testing.assert_allclose(image[1:], reference_rgb, atol=1e-5)
+    np.testing.assert_allclose(image[0], np.clip(depth - depth.mean(), -1, 1), atol=1e-6)
+    np.testing.assert_array_equal(network_input(rgb, None, "rgb"), image[1:])
+    np.testing.assert_array_equal(network_input(None, depth, "d"), image[:1])
