@@ -50,8 +50,8 @@ SUITES: dict[str, tuple[str, dict]] = {
     "synth": ("bench_synth", {"scenes": 30, "trial_scenes": 8, "per_class": 5}),
     "core": ("bench_core", {}),
     "detector": ("bench_detector", {"threads": 2, "repeats": 20}),
-    "int8": ("bench_model:measure_int8", {"threads": 2, "runs": 10}),  # module:function when not measure()
-    "detector-int8": ("bench_detector:measure_int8", {"threads": 2, "repeats": 20}),
+    "int8": ("bench_int8", {"threads": 2, "runs": 10}),
+    "detector-int8": ("bench_detector:measure_int8", {"threads": 2, "repeats": 20}),  # module:function when not measure()
     "gripper": ("bench_gripper", {"repeats": 200}),
     "app": ("bench_app", {"threads": 2, "repeats": 10}),
 }
