@@ -50,13 +50,15 @@ def test_cornells_run_threshold_is_recorded_and_compared(data_root: Path, tmp_pa
     with pytest.raises(DatasetError, match=r"settings\.run_threshold: 0\.6 vs 0\.3"):
         write_shards({"root": finer}, out, num_workers=1, progress=False)
 
-    mapped = tmp_path / "mapped"
-    shutil.copytree(source / "01", mapped / "01")
-    (mapped / "01" / "z.txt").write_text("".join(f"{n} obj{(n - 100) // 5} thing\n" for n in range(100, 150)))
+    mapped = tmp_path / "mapped"  # ten of the images, with a z.txt of two objects (five frames each)
+    (mapped / "01").mkdir(parents=True)
+    for path in (source / "01").glob("pcd010[0-9]*"):
+        shutil.copy(path, mapped / "01" / path.name)
+    (mapped / "01" / "z.txt").write_text("".join(f"{n} obj{(n - 100) // 5} thing\n" for n in range(100, 110)))
     write_shards({"root": cornell(mapped, 0.6)}, tmp_path / "mapped_shards", num_workers=1, progress=False)
     assert json.loads((tmp_path / "mapped_shards" / MANIFEST).read_text())["settings"]["run_threshold"] is None
     read = module(functools.partial(CornellDataset, run_threshold=0.3), tmp_path / "mapped_shards")
-    assert len(set(read.shard_set.groups())) == 10
+    assert len(read.shard_set) == 10 and len(set(read.shard_set.groups())) == 2
 
 
 def test_the_canvas_resolution_is_compared_with_the_data_configs(synthetic_root: Path, tmp_path: Path) -> None:
