@@ -79,6 +79,7 @@ def test_inpaint_fills_holes_of_a_smooth_ramp() -> None:
     np.testing.assert_allclose(filled[keep], ramp[keep], rtol=1e-5)
     np.testing.assert_allclose(filled[~keep], ramp[~keep], atol=0.01)
 
+
 def _bump_plane() -> np.ndarray:
     """A 0.7 m plane with a 5 cm Gaussian bump, made at 480 x 640 and resized to (300, 300) float32 metres."""
     yy, xx = np.mgrid[:480, :640]

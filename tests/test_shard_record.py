@@ -58,7 +58,7 @@ def test_cornells_run_threshold_is_recorded_and_compared(data_root: Path, tmp_pa
     write_shards({"root": cornell(mapped, 0.6)}, tmp_path / "mapped_shards", num_workers=1, progress=False)
     assert json.loads((tmp_path / "mapped_shards" / MANIFEST).read_text())["settings"]["run_threshold"] is None
     read = module(functools.partial(CornellDataset, run_threshold=0.3), tmp_path / "mapped_shards")
-    assert len(read.shard_set) == 10 and len(set(read.shard_set.groups())) == 2
+    assert len(read.shard_set) == 10 and len(set(read.shard_set.groups())) == 2  # runs: 1 at 0.6, 8 at 0.3
 
 
 def test_the_canvas_resolution_is_compared_with_the_data_configs(synthetic_root: Path, tmp_path: Path) -> None:
